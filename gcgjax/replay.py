@@ -1,0 +1,156 @@
+"""Device-resident replay: a ring buffer that stores each camera frame once.
+
+A stored step ``i`` holds what the car saw and did at env step ``i``: the newest frame of the
+observation it acted on, whether that observation started an episode, the action, and the reward,
+crash and done flags that step produced. Observation histories (the F-frame stacks the graph
+reads) are rebuilt by index at sampling time, so memory is ``h*w + 4*A + 7`` bytes a step
+(2,315 B at 64×36, A=1) instead of F frames a step.
+
+Indices are *logical* (the count of steps ever added); the physical slot is ``i % capacity``.
+All functions are pure and jit-able; vmap them over a leading seed axis.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from gcgjax.batch import Batch
+
+
+class ReplayState(NamedTuple):
+    frames: jax.Array  # uint8[C, h, w]
+    first: jax.Array  # bool[C]: the frame is the first observation of an episode
+    actions: jax.Array  # f32[C, A]
+    rewards: jax.Array  # f32[C]
+    crash: jax.Array  # bool[C]
+    done: jax.Array  # bool[C]
+    count: jax.Array  # i32[]: steps ever added
+    crash_steps: jax.Array  # i32[Cc]: logical indices of crash steps (a ring of its own, for D6)
+    crash_count: jax.Array  # i32[]: crashes ever added
+
+
+@dataclass(frozen=True)
+class Replay:
+    """Static sizes of a replay buffer; its methods are pure functions of ``ReplayState``.
+
+    capacity: steps kept. frame_shape: (h, w). frame_stack: F frames per observation.
+    horizon: H (actions per window). label_horizon: N (rewards/flags per window).
+    crash_capacity: crash indices kept for prioritized sampling.
+    """
+
+    capacity: int
+    frame_shape: tuple[int, int]
+    action_dim: int
+    frame_stack: int
+    horizon: int
+    label_horizon: int
+    crash_capacity: int = 65_536
+
+    @property
+    def window(self) -> int:
+        """Env steps a sampled window reads beyond its start (its last observation included)."""
+        return max(self.horizon, self.label_horizon)
+
+    def init(self) -> ReplayState:
+        c, cc = self.capacity, self.crash_capacity
+        return ReplayState(
+            frames=jnp.zeros((c, *self.frame_shape), jnp.uint8),
+            first=jnp.zeros((c,), bool),
+            actions=jnp.zeros((c, self.action_dim), jnp.float32),
+            rewards=jnp.zeros((c,), jnp.float32),
+            crash=jnp.zeros((c,), bool),
+            done=jnp.zeros((c,), bool),
+            count=jnp.zeros((), jnp.int32),
+            crash_steps=jnp.zeros((cc,), jnp.int32),
+            crash_count=jnp.zeros((), jnp.int32),
+        )
+
+    def bytes_per_step(self) -> int:
+        h, w = self.frame_shape
+        return h * w + 4 * self.action_dim + 4 + 3
+
+    def add(self, buf: ReplayState, frame, first, action, reward, crash, done) -> ReplayState:
+        """Append one step. frame: uint8[h, w]; first, crash, done: bool[]; action: f32[A]."""
+        slot = buf.count % self.capacity
+        cslot = buf.crash_count % self.crash_capacity
+        crash = jnp.asarray(crash, bool)
+        return buf._replace(
+            frames=buf.frames.at[slot].set(frame),
+            first=buf.first.at[slot].set(first),
+            actions=buf.actions.at[slot].set(action),
+            rewards=buf.rewards.at[slot].set(reward),
+            crash=buf.crash.at[slot].set(crash),
+            done=buf.done.at[slot].set(done),
+            count=buf.count + 1,
+            # Written every step, kept only when it is a crash: no branch on the hot path.
+            crash_steps=buf.crash_steps.at[cslot].set(
+                jnp.where(crash, buf.count, buf.crash_steps[cslot])),
+            crash_count=buf.crash_count + crash.astype(jnp.int32),
+        )
+
+    def oldest(self, buf: ReplayState) -> jax.Array:
+        """Logical index of the oldest step still stored."""
+        return jnp.maximum(buf.count - self.capacity, 0)
+
+    def can_sample(self, buf: ReplayState) -> jax.Array:
+        """True once one whole window (start .. start + window) is stored."""
+        return buf.count - self.oldest(buf) > self.window
+
+    def history(self, buf: ReplayState, idx: jax.Array) -> jax.Array:
+        """Observation stacks at logical indices. idx: i32[...] -> uint8[..., h, w, F], newest last.
+
+        Frame ``idx - o`` is kept only if no episode started in ``(idx - o, idx]`` and it is still
+        stored; otherwise it is zero, exactly as the env zeroes frames across an episode start.
+        """
+        oldest = self.oldest(buf)
+        keep = jnp.ones(idx.shape, bool)
+        stack = []
+        for o in range(self.frame_stack):  # F is small and static: unrolled
+            k = idx - o
+            if o > 0:
+                keep = keep & ~buf.first[(k + 1) % self.capacity]
+            ok = keep & (k >= oldest)
+            frame = buf.frames[k % self.capacity]
+            stack.append(jnp.where(ok[..., None, None], frame, 0).astype(jnp.uint8))
+        return jnp.stack(stack[::-1], axis=-1)
+
+    def sample_starts(self, buf: ReplayState, key, batch_size: int, prioritized: bool) -> jax.Array:
+        """Window start indices i32[B], uniform over complete windows.
+
+        With ``prioritized`` (D6) the second half of the batch is drawn from windows that contain a
+        stored crash (start uniform in [crash - N + 1, crash]); uniform while no crash is stored.
+        """
+        oldest = self.oldest(buf)
+        hi = jnp.maximum(buf.count - 1 - self.window, oldest)  # last complete window's start
+        k_uni, k_crash, k_off = jax.random.split(key, 3)
+        starts = jax.random.randint(k_uni, (batch_size,), oldest, hi + 1)
+        if not prioritized:
+            return starts
+        n_pri = batch_size // 2
+        first_crash = jnp.maximum(buf.crash_count - self.crash_capacity, 0)
+        pick = jax.random.randint(k_crash, (n_pri,), first_crash, jnp.maximum(buf.crash_count, 1))
+        crash_at = buf.crash_steps[pick % self.crash_capacity]
+        off = jax.random.randint(k_off, (n_pri,), 0, self.label_horizon)
+        pri = jnp.clip(crash_at - off, oldest, hi)
+        pri = jnp.where(buf.crash_count > 0, pri, starts[batch_size - n_pri:])
+        return jnp.concatenate([starts[:batch_size - n_pri], pri])
+
+    def gather(self, buf: ReplayState, starts: jax.Array, num_obs: int) -> Batch:
+        """The windows starting at ``starts`` (i32[B]); ``num_obs`` = T observation positions."""
+        steps = (starts[:, None] + jnp.arange(self.window)[None]) % self.capacity
+        h, n = self.horizon, self.label_horizon
+        return Batch(
+            obs=self.history(buf, starts[:, None] + jnp.arange(num_obs)[None]),
+            actions=buf.actions[steps[:, :h]],
+            rewards=buf.rewards[steps[:, :n]],
+            crash=buf.crash[steps[:, :n]].astype(jnp.float32),
+            done=buf.done[steps[:, :n]].astype(jnp.float32),
+        )
+
+    def sample(self, buf: ReplayState, key, batch_size: int, num_obs: int,
+               prioritized: bool = False) -> Batch:
+        """A minibatch of B windows (see ``gcgjax.batch.Batch``). Call only when ``can_sample``."""
+        return self.gather(buf, self.sample_starts(buf, key, batch_size, prioritized), num_obs)

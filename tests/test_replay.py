@@ -1,0 +1,113 @@
+"""Replay indexing against an independent reference: stacks built step by step, as an env does."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcgjax.replay import Replay
+
+H_IMG, W_IMG, F = 3, 4, 4
+
+
+def _experience(n_steps, seed=0):
+    """Random episodes: per-step frames, flags, and the observation stack an env would show."""
+    rng = np.random.default_rng(seed)
+    frames = rng.integers(1, 256, (n_steps, H_IMG, W_IMG), dtype=np.uint8)  # never 0: zeros = pad
+    done = rng.random(n_steps) < 0.15
+    crash = done & (rng.random(n_steps) < 0.7)
+    first = np.zeros(n_steps, bool)
+    first[0] = True
+    first[1:] = done[:-1]
+    stacks, stack = [], np.zeros((H_IMG, W_IMG, F), np.uint8)
+    for t in range(n_steps):
+        if first[t]:
+            stack = np.zeros_like(stack)
+        stack = np.concatenate([stack[..., 1:], frames[t][..., None]], axis=-1)
+        stacks.append(stack)
+    actions = rng.uniform(-1, 1, (n_steps, 1)).astype(np.float32)
+    rewards = rng.normal(size=n_steps).astype(np.float32)
+    return dict(frames=frames, first=first, actions=actions, rewards=rewards, crash=crash,
+                done=done, stacks=np.stack(stacks))
+
+
+def _fill(replay, exp):
+    buf = replay.init()
+    add = jax.jit(replay.add)
+    for t in range(len(exp["frames"])):
+        buf = add(buf, exp["frames"][t], exp["first"][t], exp["actions"][t], exp["rewards"][t],
+                  exp["crash"][t], exp["done"][t])
+    return buf
+
+
+@pytest.mark.parametrize("capacity,n_steps", [(64, 40), (24, 57)])  # no wrap, and wrapped twice
+def test_history_and_windows_match_reference(capacity, n_steps):
+    exp = _experience(n_steps)
+    rp = Replay(capacity=capacity, frame_shape=(H_IMG, W_IMG), action_dim=1, frame_stack=F,
+                horizon=3, label_horizon=5)
+    buf = _fill(rp, exp)
+    oldest = max(0, n_steps - capacity)
+    assert int(rp.oldest(buf)) == oldest
+
+    # Histories whose frames are all still stored equal the env-style stacks.
+    idx = np.arange(oldest + F - 1, n_steps)
+    np.testing.assert_array_equal(np.asarray(rp.history(buf, jnp.asarray(idx))), exp["stacks"][idx])
+    # Frames older than the oldest stored step read as zero, never as a newer frame in its slot.
+    if oldest > 0:
+        h = np.asarray(rp.history(buf, jnp.asarray([oldest])))[0]
+        np.testing.assert_array_equal(h[..., :-1], 0)
+        np.testing.assert_array_equal(h[..., -1], exp["frames"][oldest])
+
+    # Every complete window gathers the right slices.
+    starts = np.arange(oldest, n_steps - rp.window)
+    b = rp.gather(buf, jnp.asarray(starts), num_obs=6)
+    for j, s in enumerate(starts):
+        np.testing.assert_array_equal(b.obs[j], exp["stacks"][s:s + 6])
+        np.testing.assert_array_equal(b.actions[j], exp["actions"][s:s + 3])
+        np.testing.assert_array_equal(b.rewards[j], exp["rewards"][s:s + 5])
+        np.testing.assert_array_equal(b.crash[j], exp["crash"][s:s + 5])
+        np.testing.assert_array_equal(b.done[j], exp["done"][s:s + 5])
+
+
+def test_sampling_stays_inside_complete_windows():
+    exp = _experience(57)
+    rp = Replay(capacity=24, frame_shape=(H_IMG, W_IMG), action_dim=1, frame_stack=F,
+                horizon=3, label_horizon=5)
+    buf = _fill(rp, exp)
+    starts = np.asarray(rp.sample_starts(buf, jax.random.key(0), 4096, prioritized=False))
+    assert starts.min() == 57 - 24 and starts.max() == 57 - 1 - rp.window  # both ends reached
+    assert bool(rp.can_sample(buf))
+    assert not bool(rp.can_sample(_fill(rp, _experience(rp.window))))
+
+
+def test_prioritized_half_contains_a_crash():
+    n = 200
+    exp = _experience(n, seed=3)
+    exp["crash"][:] = False
+    exp["crash"][[50, 120]] = True  # only two crashes
+    rp = Replay(capacity=256, frame_shape=(H_IMG, W_IMG), action_dim=1, frame_stack=F,
+                horizon=4, label_horizon=4)
+    buf = _fill(rp, exp)
+    assert int(buf.crash_count) == 2
+    starts = np.asarray(rp.sample_starts(buf, jax.random.key(1), 1000, prioritized=True))
+    window_has_crash = np.array([exp["crash"][s:s + 4].any() for s in starts])
+    assert window_has_crash[500:].all()
+    assert window_has_crash[:500].mean() < 0.2  # the uniform half is not biased
+    # Both crashes and every offset inside the window are drawn.
+    assert set(starts[500:]) == set(range(47, 51)) | set(range(117, 121))
+
+
+def test_prioritized_without_crashes_is_uniform_and_memory_per_step():
+    exp = _experience(30)
+    exp["crash"][:] = False
+    rp = Replay(capacity=64, frame_shape=(36, 64), action_dim=1, frame_stack=4, horizon=16,
+                label_horizon=16)
+    assert rp.bytes_per_step() <= 2600
+    rp_small = Replay(capacity=64, frame_shape=(H_IMG, W_IMG), action_dim=1, frame_stack=F,
+                      horizon=3, label_horizon=3)
+    buf = _fill(rp_small, exp)
+    starts = np.asarray(rp_small.sample_starts(buf, jax.random.key(2), 256, prioritized=True))
+    assert starts.min() >= 0 and starts.max() <= 30 - 1 - 3
+    # The state's arrays really are one frame per step.
+    state = rp.init()
+    stored = sum(x.nbytes for x in jax.tree.leaves(state)) - state.crash_steps.nbytes
+    assert stored <= 2600 * 64

@@ -1,0 +1,150 @@
+"""Alg. 1 of the paper as one scanned step: plan -> act -> store -> learn, vmapped over seeds.
+
+``Trainer(cfg)`` holds the static parts (config, worlds, graph, replay sizes); its methods are pure
+functions of ``Carry`` (one seed's whole state). ``run_chunk`` scans ``Trainer.step`` over a chunk
+of env steps; the Python driver (``gcgjax.train``) vmaps it over seeds, logs and checkpoints
+between chunks.
+
+An eval car drives alongside the training car in the reset-mode world with the current params and
+no exploration (SPEC §7): one eval step per training step, so evaluation never stalls learning.
+"""
+from __future__ import annotations
+
+from functools import cached_property
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from gcgjax import learner, planner
+from gcgjax.config import Config
+from gcgjax.graph import Graph
+from gcgjax.replay import Replay, ReplayState
+
+
+class Carry(NamedTuple):
+    """Everything one seed needs to continue: what a checkpoint holds."""
+
+    train: learner.TrainState
+    car: object  # envs EnvState: the training car (lifelong or reset world)
+    eval_car: object  # envs EnvState: the evaluation car (reset world)
+    plan: jax.Array  # f32[2, H, A]: last plans of (car, eval_car), CEM's warm start
+    replay: ReplayState
+    key: jax.Array  # this seed's own key stream
+    step: jax.Array  # i32[]: env steps taken
+
+
+class StepLog(NamedTuple):
+    """What one env step reports (scalars; a chunk stacks them)."""
+
+    reward: jax.Array
+    crash: jax.Array
+    done: jax.Array
+    ep_steps: jax.Array
+    ep_distance: jax.Array
+    eval_done: jax.Array
+    eval_ep_steps: jax.Array
+    eval_ep_distance: jax.Array
+    updated: jax.Array  # bool: gradient steps ran at this env step
+    loss: jax.Array  # mean over this step's updates (0 when none ran)
+    grad_norm: jax.Array
+
+
+def _env_kwargs(cfg: Config) -> dict:
+    return dict(reward=cfg.output)  # collision: 0 / -1 on crash; value: speed / 0 on crash
+
+
+class Trainer:
+    """Static parts of a run. cfg: a validated ``Config``."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        t = cfg.train
+        self.env = envs.make(t.env, mode=t.env_mode, **_env_kwargs(cfg))
+        self.eval_env = envs.make(t.env, mode="reset", **_env_kwargs(cfg))
+        if tuple(self.env.obs_shape) != tuple(cfg.model.obs_shape):
+            raise ValueError(f"config field `model.obs_shape`: {cfg.model.obs_shape} does not match "
+                             f"the world's observation {self.env.obs_shape}")
+        self.graph = Graph(cfg)
+        h, w, f = cfg.model.obs_shape
+        self.replay = Replay(
+            capacity=t.replay_capacity,
+            frame_shape=(h, w), action_dim=cfg.model.action_dim, frame_stack=f,
+            horizon=cfg.horizon, label_horizon=cfg.label_steps)
+
+    @cached_property
+    def learns(self) -> bool:
+        return self.cfg.policy == "planner"
+
+    def init(self, key: jax.Array) -> Carry:
+        """A fresh seed from its own key."""
+        k_params, k_car, k_eval, key = jax.random.split(key, 4)
+        cfg = self.cfg
+        return Carry(
+            train=learner.init(cfg, k_params),
+            car=self.env.reset(k_car),
+            eval_car=self.eval_env.reset(k_eval),
+            plan=jnp.zeros((2, cfg.horizon, cfg.model.action_dim), jnp.float32),
+            replay=self.replay.init(),
+            key=key,
+            step=jnp.zeros((), jnp.int32),
+        )
+
+    def act(self, c: Carry, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Actions f32[A] for the training car (explored) and the eval car (greedy), and plans."""
+        cfg = self.cfg
+        k_plan, k_explore, k_random = jax.random.split(key, 3)
+        obs = jnp.stack([c.car.obs, c.eval_car.obs])  # one planning call for both cars
+        if cfg.policy == "random":
+            p = planner.random_plan(cfg, 2, k_plan)
+            return p.action[0], p.action[1], p.sequence
+        p = planner.plan(cfg, self.graph, c.train.params, obs, k_plan, c.plan)
+        explored = planner.explore(cfg, p.action[0], c.step, k_explore)
+        uniform = jax.random.uniform(k_random, explored.shape, minval=-1.0, maxval=1.0)
+        action = jnp.where(c.step < cfg.train.random_steps, uniform, explored)
+        return action, p.action[1], p.sequence
+
+    def learn(self, c: Carry, replay: ReplayState, key: jax.Array):
+        """``updates_per_step`` gradient steps on fresh minibatches, gated by the schedule."""
+        cfg, t = self.cfg, self.cfg.train
+        gate = (c.step >= t.learning_starts) & self.replay.can_sample(replay)
+
+        def one(train, k):
+            k_sample, k_update = jax.random.split(k)
+            batch = self.replay.sample(replay, k_sample, t.batch_size, cfg.obs_steps,
+                                       cfg.prioritized)
+            new, m = learner.update(cfg, train, batch, k_update)
+            # Select, not lax.cond: under the seed vmap a cond would run both branches anyway.
+            train = jax.tree.map(lambda a, b: jnp.where(gate, a, b), new, train)
+            return train, (m["loss"], m["grad_norm"])
+
+        train, (loss, gnorm) = jax.lax.scan(one, c.train, jax.random.split(key, t.updates_per_step))
+        train = learner.maybe_update_target(train, (c.step + 1) % t.target_update_every == 0)
+        return train, gate, jnp.where(gate, loss.mean(), 0.0), jnp.where(gate, gnorm.mean(), 0.0)
+
+    def step(self, c: Carry) -> tuple[Carry, StepLog]:
+        """One step of Alg. 1 for one seed."""
+        key, k_act, k_learn = jax.random.split(c.key, 3)
+        action, eval_action, plans = self.act(c, k_act)
+        car = self.env.step(c.car, action)
+        eval_car = self.eval_env.step(c.eval_car, eval_action)
+        replay = self.replay.add(c.replay, c.car.frame, c.car.first, action, car.reward,
+                                 car.crash, car.done)
+        zero = jnp.zeros((), jnp.float32)
+        train, updated, loss, gnorm = c.train, jnp.zeros((), bool), zero, zero
+        if self.learns:  # static: the `random` baseline has no update graph at all
+            train, updated, loss, gnorm = self.learn(c, replay, k_learn)
+        log = StepLog(car.reward, car.crash, car.done, car.ep_steps, car.ep_distance,
+                      eval_car.done, eval_car.ep_steps, eval_car.ep_distance, updated, loss,
+                      gnorm)
+        return Carry(train, car, eval_car, plans, replay, key, c.step + 1), log
+
+    def run_chunk(self, c: Carry, num_steps: int) -> tuple[Carry, StepLog]:
+        """``num_steps`` steps of one seed under ``lax.scan``; logs stacked on axis 0."""
+        return jax.lax.scan(lambda cc, _: self.step(cc), c, None, length=num_steps)
+
+
+def seed_keys(seeds) -> jax.Array:
+    """One independent key per seed value: seed s always gets the same stream, in any run."""
+    return jnp.stack([jax.random.key_data(jax.random.key(int(s))) for s in seeds])

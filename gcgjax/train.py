@@ -86,8 +86,8 @@ def resolve(argv: list[str]):
         try:
             cfg = tyro.cli(config_mod.Config, default=base, args=rest, prog="python -m gcgjax.train")
         except SystemExit as e:  # tyro already printed what was wrong
-            if e.code:
-                raise UsageError("bad config flag (see above)") from None
+            if e.code:  # tyro has printed its one message (bad flag, or the config's ValueError)
+                raise UsageError("") from None
             raise
     try:
         t = cfg.train
@@ -98,7 +98,8 @@ def resolve(argv: list[str]):
             t = dataclasses.replace(t, replay_capacity=min(t.replay_capacity, t.total_steps + 1))
         cfg = dataclasses.replace(cfg, train=t)
         import envs
-        envs.make(cfg.train.env, mode=cfg.train.env_mode)  # unknown world -> ValueError now
+        if cfg.train.env not in envs.NAMES:
+            raise ValueError(f"unknown env {cfg.train.env!r}: expected one of {envs.NAMES}")
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     return flags, cfg
@@ -154,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         flags, cfg = resolve(argv)
         out = prepare_out(flags)
     except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
+        if str(e):
+            print(f"error: {e}", file=sys.stderr)
         return 2
     from gcgjax.driver import run
 

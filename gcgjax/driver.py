@@ -129,9 +129,15 @@ def run(cfg, out: Path, flags) -> int:
                     full = cfg.train.total_steps / sps
                     say(f"gcgjax: CPU speed {sps:,.1f} env-steps/s per seed; the full run of "
                         f"{t.total_steps:,} steps would take ~{full / 3600:.2f} h here.")
-            if step % t.checkpoint_every == 0 or step == t.total_steps:
+            out_of_time = (flags.max_minutes is not None
+                           and time.perf_counter() - wall0 > 60 * flags.max_minutes)
+            if step % t.checkpoint_every == 0 or step == t.total_steps or out_of_time:
                 save(mngr, step, carry)
                 last_ckpt = step
+            if out_of_time:
+                say(f"gcgjax: --max-minutes {flags.max_minutes} reached at step {step}; "
+                    f"continue with --resume --out {out}")
+                break
     finally:
         if bar is not None:
             bar.close()

@@ -41,6 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run directory (default runs/<variant>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop (with a checkpoint) after the chunk that passes this wall time")
     p.add_argument("--distributed", action="store_true",
                    help="jax.distributed.initialize() first: shard seeds over every host's GPUs")
     return p

@@ -43,10 +43,10 @@ def restore(mngr, step: int, template):
 class Runner:
     """The compiled pieces of one run: init and one chunk function per chunk length."""
 
-    def __init__(self, cfg, seeds: list[int]):
+    def __init__(self, cfg, seeds: list[int], devices=None):
         self.cfg = cfg
         self.trainer = Trainer(cfg)
-        self.mesh = sharding.seed_mesh(len(seeds))
+        self.mesh = sharding.seed_mesh(len(seeds), devices)
         self.sharding = sharding.seed_sharding(self.mesh)
         keys = np.asarray(seed_keys(seeds))
         self._init = jax.jit(lambda: jax.vmap(self.trainer.init)(keys), out_shardings=self.sharding)

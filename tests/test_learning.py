@@ -31,6 +31,6 @@ def _eval_distance(variant: str) -> np.ndarray:
 
 def test_collision_nobootstrap_beats_random():
     learned, rand = _eval_distance("collision_nobootstrap"), _eval_distance("random")
-    # Measured here: learned ~17-30 m a seed, random ~7-9 m.
+    # A 2,000-step probe of this setting gave 16-27 m a seed for the method, 7-9 m for random.
     assert learned.mean() > 1.5 * rand.mean(), (learned, rand)
     assert learned.min() > rand.max(), (learned, rand)

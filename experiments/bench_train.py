@@ -39,7 +39,7 @@ def bench(cfg, num_seeds: int, chunk: int, repeats: int) -> dict:
     run = jax.jit(jax.vmap(lambda c: tr.run_chunk(c, chunk)))
     carry = run(carry)[0]
     carry = carry._replace(step=carry.step + cfg.train.learning_starts)
-    t_chunk = _time(lambda c: run(c)[0].step, carry, repeats=repeats) / chunk
+    t_chunk = _time(lambda c: run(c), carry, repeats=repeats) / chunk
 
     obs = jnp.stack([carry.car.obs, carry.eval_car.obs], axis=1)  # [S, 2, h, w, F]
     keys = jax.vmap(jax.random.fold_in, (0, None))(carry.key, 1)
@@ -48,10 +48,11 @@ def bench(cfg, num_seeds: int, chunk: int, repeats: int) -> dict:
 
     batch = jax.vmap(lambda b, k: tr.replay.sample(b, k, cfg.train.batch_size, cfg.obs_steps,
                                                    cfg.prioritized))(carry.replay, keys)
-    upd = jax.jit(jax.vmap(lambda s, b, k: learner.update(cfg, s, b, k)[0].n_updates))
+    # Whole outputs returned: a jit that returned one counter would let XLA drop the work.
+    upd = jax.jit(jax.vmap(lambda s, b, k: learner.update(cfg, s, b, k)))
     t_upd = _time(upd, carry.train, batch, keys, repeats=repeats)
 
-    envstep = jax.jit(jax.vmap(lambda a, b, u: (tr.env.step(a, u).t, tr.eval_env.step(b, u).t)))
+    envstep = jax.jit(jax.vmap(lambda a, b, u: (tr.env.step(a, u), tr.eval_env.step(b, u))))
     act = jnp.zeros((num_seeds, cfg.model.action_dim))
     t_env = _time(envstep, carry.car, carry.eval_car, act, repeats=repeats)
     return dict(seeds=num_seeds, step_ms=1e3 * t_chunk, plan_ms=1e3 * t_plan,

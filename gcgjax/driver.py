@@ -126,9 +126,10 @@ def run(cfg, out: Path, flags) -> int:
                     ev = np.nanmean(log.last_eval) if not np.isnan(log.last_eval).all() else float("nan")
                     bar.set_postfix_str(f"{sps:,.0f} env-steps/s/seed, eval {ev:.1f} m")
                 if backend == "cpu" and step - start == n:
-                    full = cfg.train.total_steps / sps
-                    say(f"gcgjax: CPU speed {sps:,.1f} env-steps/s per seed; the full run of "
-                        f"{t.total_steps:,} steps would take ~{full / 3600:.2f} h here.")
+                    say(f"gcgjax: CPU speed {sps:,.1f} env-steps/s per seed: this run "
+                        f"({t.total_steps:,} steps) takes ~{t.total_steps / sps / 3600:.2f} h; the "
+                        f"paper's 800,000 steps with this config would take "
+                        f"~{8e5 / sps / 3600:.1f} h here. A GPU is the place for full runs.")
             out_of_time = (flags.max_minutes is not None
                            and time.perf_counter() - wall0 > 60 * flags.max_minutes)
             if step % t.checkpoint_every == 0 or step == t.total_steps or out_of_time:

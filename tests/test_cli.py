@@ -130,3 +130,14 @@ def test_half_written_checkpoint_is_never_the_latest(uninterrupted, tmp_path):
     partial.mkdir()
     (partial / "garbage").write_bytes(b"\0" * 10)
     assert checkpoint_manager(run).latest_step() == 300
+
+
+def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    out = tmp_path / "nan"
+    # No updates in the first chunk (a good checkpoint at 100), then an absurd step size blows up.
+    r = _cli(*TINY, f"--out={out}", "--train.learning-starts=150", "--optim.lr=1e30")
+    assert r.returncode == 3, (r.returncode, r.stderr[-2000:])
+    assert "non-finite loss" in r.stderr
+    from gcgjax.driver import checkpoint_manager
+    assert checkpoint_manager(out).latest_step() == 100
+    assert [int(x["step"]) for x in _rows(out / "seed_0" / "progress.csv")] == [100]

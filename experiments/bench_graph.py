@@ -1,0 +1,154 @@
+"""Latency of one planning call and one update step, for 1, 8 and 32 vmapped seeds.
+
+    python -m experiments.bench_graph                       # K=4096, H=16, batch 32, seeds 1 8 32
+    JAX_PLATFORMS=cpu python -m experiments.bench_graph --seeds 1 2 --samples 256   # quick, CPU
+
+Prints a table: per seed count, the planning call (B observations per seed, K sequences, H
+steps) and the update step (batch, H) as (a) one jitted call per call, dispatch included, and
+(b) the per-call time of `--scan` calls fused in one lax.scan (what the training loop sees);
+XLA's FLOP count per call (cost analysis), achieved TFLOP/s and its fraction of the peak of the
+pinned precision (H100 SXM dense: fp32 67, TF32 494, bf16 989 TFLOP/s; n/a off H100 unless
+--peak-tflops). A benchmark, not a test.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from gcgjax import learner, planner, variants
+from gcgjax.batch import Batch
+from gcgjax.config import override
+from gcgjax.graph import Graph, num_params
+
+H100_PEAK_TFLOPS = {"highest": ("fp32", 67.0), "high": ("TF32", 494.0), "default": ("TF32", 494.0)}
+
+
+def compiled_and_flops(fn, *args):
+    """(compiled fn, XLA's FLOP count of one call) — compiled once, timed as is."""
+    compiled = jax.jit(fn).lower(*args).compile()
+    try:
+        ca = compiled.cost_analysis()
+        if isinstance(ca, (list, tuple)):
+            ca = ca[0]
+        flops = float(ca.get("flops", float("nan")))
+    except Exception:  # noqa: BLE001 - cost analysis is best effort
+        flops = float("nan")
+    return compiled, flops
+
+
+def time_calls(fn, args, iters: int) -> float:
+    """Median seconds of one call of jitted fn (blocking), after warm-up."""
+    out = fn(*args)
+    jax.block_until_ready(out)
+    ts = []
+    for _ in range(iters):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--variant", default="collision_nobootstrap")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32])
+    ap.add_argument("--samples", type=int, default=4096, help="K sequences per observation")
+    ap.add_argument("--horizon", type=int, default=16)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--obs", type=int, default=2, help="observations planned per seed (cars)")
+    ap.add_argument("--planner", default=None, choices=[None, "random_shooting", "cem"])
+    ap.add_argument("--precision", default=None, choices=[None, "default", "high", "highest"])
+    ap.add_argument("--conv-impl", default=None, choices=[None, "einsum", "lax"])
+    ap.add_argument("--lstm-inputs", default=None, choices=[None, "precompute", "per_step"])
+    ap.add_argument("--iters", type=int, default=20, help="timed calls per measurement")
+    ap.add_argument("--scan", type=int, default=10, help="calls fused in one lax.scan (0: skip)")
+    ap.add_argument("--peak-tflops", type=float, default=None, help="override the peak")
+    a = ap.parse_args()
+
+    ov = {"horizon": a.horizon, "planner.num_samples": a.samples, "train.batch_size": a.batch}
+    for k, v in (("model.matmul_precision", a.precision), ("model.conv_impl", a.conv_impl),
+                 ("model.lstm_inputs", a.lstm_inputs), ("planner.kind", a.planner)):
+        if v is not None:
+            ov[k] = v
+    cfg = override(variants.get(a.variant), ov)
+    graph = Graph(cfg)
+    m = cfg.model
+    dev = jax.devices()[0]
+    if a.peak_tflops is not None:
+        peak_name, peak = "given", a.peak_tflops
+    elif "H100" in dev.device_kind:
+        peak_name, peak = H100_PEAK_TFLOPS[m.matmul_precision]
+    else:
+        peak_name, peak = "n/a", None
+    print(f"device: {dev.platform} {dev.device_kind} | jax {jax.__version__} | "
+          f"variant {a.variant} | planner {cfg.planner.kind} K={a.samples} H={a.horizon} "
+          f"obs/seed={a.obs} | batch {a.batch}")
+    print(f"matmul precision (pinned in cfg.model): {m.matmul_precision} | conv {m.conv_impl} | "
+          f"lstm inputs {m.lstm_inputs} | peak compared to: {peak_name}"
+          + (f" {peak:.0f} TFLOP/s" if peak else ""))
+
+    key = jax.random.key(0)
+    one = learner.init(cfg, key)
+    print(f"params: {num_params(one.params):,}")
+    hdr = (f"{'seeds':>5} | {'call':>6} | {'ms/call':>8} | {'ms in scan':>10} | "
+           f"{'GFLOP/call':>10} | {'TFLOP/s':>8} | {'% peak':>6}")
+    print(hdr)
+    print("-" * len(hdr))
+    h, w, f = m.obs_shape
+    for s in a.seeds:
+        ks = jax.random.split(jax.random.fold_in(key, s), 4)
+        states = jax.jit(jax.vmap(partial(learner.init, cfg)))(jax.random.split(ks[0], s))
+        obs = jax.random.randint(ks[1], (s, a.obs, h, w, f), 0, 256).astype(jnp.uint8)
+        n, t_obs = cfg.label_steps, cfg.obs_steps
+        kb = jax.random.split(ks[2], 3)
+        batch = Batch(
+            obs=jax.random.randint(kb[0], (s, a.batch, t_obs, h, w, f), 0, 256).astype(jnp.uint8),
+            actions=jax.random.uniform(kb[1], (s, a.batch, cfg.horizon, m.action_dim),
+                                       minval=-1.0, maxval=1.0),
+            rewards=jnp.zeros((s, a.batch, n)),
+            crash=(jax.random.uniform(kb[2], (s, a.batch, n)) < 0.02).astype(jnp.float32),
+            done=(jax.random.uniform(kb[2], (s, a.batch, n)) < 0.02).astype(jnp.float32))
+        keys = jax.random.split(ks[3], s)
+
+        plan_v = jax.vmap(partial(planner.plan, cfg, graph))
+        update_v = jax.vmap(partial(learner.update, cfg))
+
+        def plan_call(params, obs, keys):
+            return plan_v(params, obs, keys).value
+
+        def update_call(states, batch, keys):
+            return update_v(states, batch, keys)[0]
+
+        def plan_scan(params, obs, keys):
+            def body(k, _):
+                k2 = jax.vmap(lambda x: jax.random.split(x)[0])(k)
+                return k2, plan_v(params, obs, k2).value
+            return jax.lax.scan(body, keys, None, length=a.scan)[1]
+
+        def update_scan(states, batch, keys):
+            def body(st, i):
+                return update_v(st, batch, jax.vmap(lambda x: jax.random.fold_in(x, i))(keys))[0], ()
+            return jax.lax.scan(body, states, jnp.arange(a.scan))[0]
+
+        for name, call, scan, args in (
+                ("plan", plan_call, plan_scan, (states.params, obs, keys)),
+                ("update", update_call, update_scan, (states, batch, keys))):
+            compiled, flops = compiled_and_flops(call, *args)
+            t_call = time_calls(compiled, args, a.iters)
+            t_scan = (time_calls(jax.jit(scan), args, max(a.iters // a.scan, 3)) / a.scan
+                      if a.scan else float("nan"))
+            best = min(t_call, t_scan) if a.scan else t_call
+            tflops = flops / best / 1e12
+            pk = f"{100 * tflops / peak:6.2f}" if peak else f"{'n/a':>6}"
+            print(f"{s:>5} | {name:>6} | {1e3 * t_call:8.3f} | {1e3 * t_scan:10.3f} | "
+                  f"{flops / 1e9:10.2f} | {tflops:8.2f} | {pk}")
+    print("goal on one H100: plan <= 0.5 ms and update <= 0.5 ms for one seed, near-flat to 8.")
+
+
+if __name__ == "__main__":
+    main()

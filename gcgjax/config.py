@@ -1,0 +1,328 @@
+"""The configuration: one frozen dataclass, one named field per design decision (SPEC §4, D1–D7).
+
+Every design decision is read in exactly one place (noted under each field). ``Config`` is parsed
+by tyro for the CLI, so fields are plain types, Literals, tuples and nested frozen dataclasses.
+Validation happens when a value is built (``__post_init__``): an impossible combination raises a
+``ValueError`` that names the field.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal, Mapping
+
+Schedule = tuple[tuple[float, float], ...]
+"""Piecewise-linear schedule: ``((env_step, value), ...)``, steps strictly increasing; constant
+before the first and after the last point (``gcgjax.planner.schedule``)."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The navigation graph (SPEC §2). Read by ``gcgjax.graph``."""
+
+    obs_shape: tuple[int, int, int] = (36, 64, 4)
+    """(height, width, frames) of one uint8 observation: the last F grayscale frames as channels."""
+    action_dim: int = 1
+    """A: action dimensions (normalised steering in [-1, 1])."""
+    conv_channels: tuple[int, ...] = (32, 64, 64)
+    """Output channels of the conv layers."""
+    conv_kernels: tuple[int, ...] = (8, 4, 3)
+    """Square kernel size of each conv layer."""
+    conv_strides: tuple[int, ...] = (4, 2, 1)
+    """Stride of each conv layer (SAME padding, ReLU)."""
+    obs_fc: tuple[int, ...] = (256,)
+    """Hidden FC widths after the conv stack (ReLU); a final FC of 2 * lstm_units follows (ReLU)."""
+    action_fc: tuple[int, ...] = (16, 128)
+    """Action branch, per step: FC widths (ReLU after each). The last is the LSTM input size."""
+    lstm_units: int = 64
+    """Units of the multiplicative-integration LSTM; the encoder output (2x this) is split into its
+    initial (c, h)."""
+    head_fc: tuple[int, ...] = (16,)
+    """Per-step output heads: hidden FC widths (ReLU), then FC 1."""
+    conv_impl: Literal["einsum", "lax"] = "einsum"
+    """How convolutions are computed: "einsum" = patch extraction + one GEMM (stays a batched GEMM
+    when params are vmapped over seeds); "lax" = ``lax.conv_general_dilated`` (becomes a grouped
+    convolution under a seed vmap, slow on GPU). Same numbers up to rounding."""
+    lstm_inputs: Literal["precompute", "per_step"] = "precompute"
+    """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at
+    once (few big GEMMs; materialises f32[H, B, K, 4u]), "per_step" = inside the unrolled loop
+    (more, smaller kernels; no big intermediate). Same numbers; a speed knob only."""
+    matmul_precision: Literal["default", "high", "highest"] = "high"
+    """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
+    no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores
+    (10-bit mantissa, fp32 range and accumulation), "highest" = true fp32 (what the 2017
+    reference computed; ~7x lower peak). On CPU all three are fp32. Default "high": TF32 is ample
+    for these small nets and keeps many-seed planning off the fp32 compute ceiling."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Action selection, argmax_A J(s, A) (SPEC §6). Read by ``gcgjax.planner``."""
+
+    kind: Literal["random_shooting", "cem"] = "random_shooting"
+    """Random shooting (the paper's `ours`) or the cross-entropy method (probcoll)."""
+    num_samples: int = 4096
+    """K: sequences evaluated per observation by random shooting."""
+    cem_init_samples: int = 2048
+    """CEM: uniform samples in the first iteration."""
+    cem_samples: int = 256
+    """CEM: samples drawn from the fitted Gaussian in each later iteration."""
+    cem_elites: int = 16
+    """CEM: elites used to refit the Gaussian."""
+    cem_iters: int = 3
+    """CEM: refinement iterations after the initial one."""
+    cem_warm_start: bool = True
+    """CEM: include the previous plan shifted by one step among the initial candidates."""
+    target_samples: int = 100
+    """Random sequences over which the online net picks a* for the double-Q bootstrap target."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimiser (SPEC §2). Read by ``gcgjax.learner``."""
+
+    lr: float = 1e-4
+    """Adam learning rate."""
+    adam_eps: float = 1e-4
+    """Adam epsilon."""
+    clip_norm: float = 10.0
+    """Clip the gradient by this global norm (after weight decay is added)."""
+    weight_decay: float = 1e-6
+    """Coupled L2 weight decay on all parameters: adds wd * param to the gradient (= 0.5 * wd *
+    ||param||^2 in the loss, as the TF reference's regulariser), before clipping and Adam."""
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    """Exploration while training (SPEC §6). Read by ``gcgjax.planner.explore``."""
+
+    gaussian_sigma: Schedule = ((0.0, 0.25), (8e4, 0.05), (2.4e5, 0.005))
+    """Std of Gaussian noise added to the planned action (then clipped to [-1, 1]), by env step."""
+    epsilon: Schedule = ((0.0, 1.0), (8e4, 0.1), (1.6e5, 0.01))
+    """Probability of replacing the action by a uniform random one, by env step."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The loop's sizes and schedules (SPEC §5–§6). Read by ``gcgjax.loop`` / ``gcgjax.train``."""
+
+    env: str = "cluttered_hallway"
+    """World name in the ``envs`` registry."""
+    env_mode: Literal["lifelong", "reset"] = "lifelong"
+    """Training world mode: lifelong (back up after a crash) or reset (teleport to a restart pose)."""
+    total_steps: int = 800_000
+    """Environment steps per seed."""
+    random_steps: int = 4_000
+    """Uniform random actions before this env step."""
+    learning_starts: int = 1_000
+    """No gradient updates before this env step."""
+    updates_per_step: int = 4
+    """Gradient steps per environment step."""
+    batch_size: int = 32
+    """Windows per minibatch."""
+    target_update_every: int = 5_000
+    """Copy online -> target params every this many env steps."""
+    replay_capacity: int = 1_000_000
+    """Replay capacity in env steps (each frame stored once)."""
+    chunk_steps: int = 500
+    """Env steps per compiled scan call."""
+    checkpoint_every: int = 10_000
+    """Checkpoint every this many env steps."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """A GCG variant: the design decisions D1–D7 plus all sizes. See ``gcgjax.variants``."""
+
+    output: Literal["collision", "value"] = "collision"
+    """D1: what the graph predicts per step — collision probabilities, or rewards + values (Q)."""
+    horizon: int = 16
+    """D2: H, the model horizon (actions per evaluated sequence)."""
+    label_horizon: int | None = None
+    """N, the label horizon: window steps with labels. None -> H. N > H only for H == 1 (N-step
+    Q-learning); N < H leaves steps N..H-1 without labels (masked)."""
+    bootstrap: bool = False
+    """D3: bootstrap the labels with a target network (double-Q over planner.target_samples)."""
+    loss: Literal["ce", "mse"] = "ce"
+    """D4: sigmoid cross-entropy (collision only) or mean squared error."""
+    increasing: bool = False
+    """D5: force collision probabilities non-decreasing over the horizon (cumulative hazard)."""
+    prioritized: bool = False
+    """D6: half of each minibatch from windows ending in a crash (read by the replay)."""
+    window_end: Literal["extend", "clip"] = "extend"
+    """D7: windows that cross an episode end — "extend": pad with random actions, reward 0, done,
+    collision label held at 1; "clip": mask the steps past the end out of the loss."""
+    gamma: float = 0.99
+    """Discount of value targets and of Q_h = sum_i gamma^i r_i + gamma^(h+1) V_h."""
+    nstep_average: bool = False
+    """H == 1 with N > 1: regress the single Q to the average of the 1..N-step targets (else to the
+    N-step target)."""
+    policy: Literal["planner", "random"] = "planner"
+    """Act by planning (argmax J) or uniformly at random (the `random` baseline)."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    # ------------------------------------------------------------------ derived sizes
+    @property
+    def label_steps(self) -> int:
+        """N resolved: label_horizon, or H when it is None."""
+        return self.horizon if self.label_horizon is None else self.label_horizon
+
+    @property
+    def obs_steps(self) -> int:
+        """T, observation positions per training window (Batch.obs axis 1): N + 1 when
+        bootstrapping (targets need s_{n+1}), else 1."""
+        return self.label_steps + 1 if self.bootstrap else 1
+
+    def replace(self, **kw: Any) -> "Config":
+        """A copy with top-level fields replaced (validated again)."""
+        return dataclasses.replace(self, **kw)
+
+    # ------------------------------------------------------------------ validation
+    def __post_init__(self) -> None:
+        _check(self)
+
+
+def _fail(name: str, msg: str) -> None:
+    raise ValueError(f"config field `{name}`: {msg}")
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        _fail(name, f"must be > 0, got {value!r}")
+
+
+def _check_schedule(name: str, points: Schedule) -> None:
+    if len(points) == 0:
+        _fail(name, "needs at least one (step, value) point")
+    steps = [float(p[0]) for p in points]
+    if any(len(p) != 2 for p in points):
+        _fail(name, f"points must be (step, value) pairs, got {points!r}")
+    if any(b <= a for a, b in zip(steps, steps[1:])):
+        _fail(name, f"steps must be strictly increasing, got {steps}")
+    if any(not 0.0 <= float(p[1]) for p in points):
+        _fail(name, f"values must be >= 0, got {points!r}")
+
+
+def _check(c: Config) -> None:
+    if c.output not in ("collision", "value"):
+        _fail("output", f"must be 'collision' or 'value', got {c.output!r}")
+    if c.loss not in ("ce", "mse"):
+        _fail("loss", f"must be 'ce' or 'mse', got {c.loss!r}")
+    if c.window_end not in ("extend", "clip"):
+        _fail("window_end", f"must be 'extend' or 'clip', got {c.window_end!r}")
+    if c.policy not in ("planner", "random"):
+        _fail("policy", f"must be 'planner' or 'random', got {c.policy!r}")
+    if c.horizon < 1:
+        _fail("horizon", f"must be >= 1, got {c.horizon}")
+    if c.label_horizon is not None:
+        if c.label_horizon < 1:
+            _fail("label_horizon", f"must be >= 1 or None, got {c.label_horizon}")
+        if c.label_horizon > c.horizon and c.horizon != 1:
+            _fail("label_horizon", f"N={c.label_horizon} > horizon H={c.horizon} is only "
+                  "meaningful for H == 1 (N-step Q-learning)")
+    if c.label_steps > c.horizon:  # N-step Q-learning
+        if c.output != "value" or not c.bootstrap:
+            _fail("label_horizon", "N > H (N-step Q-learning) needs output='value' and "
+                  "bootstrap=True")
+    if c.loss == "ce" and c.output == "value":
+        _fail("loss", "cross-entropy needs output='collision' (values are not probabilities)")
+    if c.increasing and c.output != "collision":
+        _fail("increasing", "increasing outputs are collision probabilities; needs "
+              "output='collision'")
+    if c.nstep_average and not (c.output == "value" and c.horizon == 1 and c.label_steps > 1):
+        _fail("nstep_average", "averaging 1..N-step targets needs output='value', horizon=1 "
+              "and label_horizon > 1")
+    if not 0.0 <= c.gamma <= 1.0:
+        _fail("gamma", f"must be in [0, 1], got {c.gamma}")
+
+    m = c.model
+    if len(m.obs_shape) != 3 or any(s < 1 for s in m.obs_shape):
+        _fail("model.obs_shape", f"must be (h, w, frames) of positive ints, got {m.obs_shape}")
+    _positive("model.action_dim", m.action_dim)
+    if not (len(m.conv_channels) == len(m.conv_kernels) == len(m.conv_strides)):
+        _fail("model.conv_channels", "conv_channels, conv_kernels, conv_strides need equal lengths")
+    for name in ("conv_channels", "conv_kernels", "conv_strides", "obs_fc", "action_fc",
+                 "head_fc"):
+        for v in getattr(m, name):
+            _positive(f"model.{name}", v)
+    if len(m.action_fc) == 0:
+        _fail("model.action_fc", "needs at least one layer (its width is the LSTM input)")
+    _positive("model.lstm_units", m.lstm_units)
+    if m.conv_impl not in ("einsum", "lax"):
+        _fail("model.conv_impl", f"must be 'einsum' or 'lax', got {m.conv_impl!r}")
+    if m.lstm_inputs not in ("precompute", "per_step"):
+        _fail("model.lstm_inputs", f"must be 'precompute' or 'per_step', got {m.lstm_inputs!r}")
+    if m.matmul_precision not in ("default", "high", "highest"):
+        _fail("model.matmul_precision", f"must be default|high|highest, got {m.matmul_precision!r}")
+
+    p = c.planner
+    if p.kind not in ("random_shooting", "cem"):
+        _fail("planner.kind", f"must be 'random_shooting' or 'cem', got {p.kind!r}")
+    for name in ("num_samples", "cem_init_samples", "cem_samples", "cem_elites", "target_samples"):
+        _positive(f"planner.{name}", getattr(p, name))
+    if p.cem_iters < 0:
+        _fail("planner.cem_iters", f"must be >= 0, got {p.cem_iters}")
+    if p.cem_elites > min(p.cem_init_samples, p.cem_samples):
+        _fail("planner.cem_elites", f"{p.cem_elites} elites need at least that many samples per "
+              f"iteration (init {p.cem_init_samples}, per iteration {p.cem_samples})")
+
+    o = c.optim
+    _positive("optim.lr", o.lr)
+    _positive("optim.adam_eps", o.adam_eps)
+    _positive("optim.clip_norm", o.clip_norm)
+    if o.weight_decay < 0:
+        _fail("optim.weight_decay", f"must be >= 0, got {o.weight_decay}")
+
+    _check_schedule("explore.gaussian_sigma", c.explore.gaussian_sigma)
+    _check_schedule("explore.epsilon", c.explore.epsilon)
+    if any(float(v) > 1.0 for _, v in c.explore.epsilon):
+        _fail("explore.epsilon", "probabilities must be <= 1")
+
+    t = c.train
+    for name in ("total_steps", "updates_per_step", "batch_size", "target_update_every",
+                 "replay_capacity", "chunk_steps", "checkpoint_every"):
+        _positive(f"train.{name}", getattr(t, name))
+    for name in ("random_steps", "learning_starts"):
+        if getattr(t, name) < 0:
+            _fail(f"train.{name}", f"must be >= 0, got {getattr(t, name)}")
+    if t.env_mode not in ("lifelong", "reset"):
+        _fail("train.env_mode", f"must be 'lifelong' or 'reset', got {t.env_mode!r}")
+
+
+_SECTIONS = ("model", "planner", "optim", "explore", "train")
+
+
+def override(cfg: Config, overrides: Mapping[str, Any]) -> Config:
+    """``cfg`` with dotted-path fields replaced, e.g. ``{"planner.num_samples": 256, "horizon": 4}``.
+
+    Raises ``ValueError`` on an unknown name (listing the known ones) or an invalid result.
+    """
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for path, value in overrides.items():
+        parts = path.split(".")
+        if len(parts) == 1:
+            if parts[0] not in _field_names(Config) or parts[0] in _SECTIONS:
+                raise ValueError(f"unknown config field `{path}`; known: "
+                                 f"{sorted(_field_names(Config) - set(_SECTIONS))} and "
+                                 f"{', '.join(s + '.*' for s in _SECTIONS)}")
+            top[parts[0]] = value
+        elif len(parts) == 2 and parts[0] in _SECTIONS:
+            section = type(getattr(cfg, parts[0]))
+            if parts[1] not in _field_names(section):
+                raise ValueError(f"unknown config field `{path}`; known in `{parts[0]}`: "
+                                 f"{sorted(_field_names(section))}")
+            nested.setdefault(parts[0], {})[parts[1]] = value
+        else:
+            raise ValueError(f"unknown config field `{path}`; sections: {list(_SECTIONS)}")
+    for sec, kw in nested.items():
+        top[sec] = dataclasses.replace(getattr(cfg, sec), **kw)
+    return dataclasses.replace(cfg, **top)
+
+
+def _field_names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}

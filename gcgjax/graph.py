@@ -1,0 +1,339 @@
+"""The generalized computation graph for navigation (SPEC §2), in Flax linen.
+
+    graph = Graph(cfg)
+    params = graph.init(key)
+    out = graph.apply(params, obs, actions)   # uint8[B, h, w, F], f32[B, K, H, A] -> f32[B, K, H]
+    z = graph.encode(params, obs)             # f32[B, 2 * lstm_units], once per observation
+    out = graph.predict(params, z, actions)   # the K sequences share z
+
+``out[b, k, h]`` is, for ``output="collision"``, the logit of P(collision at or before step h)
+(with ``increasing``: of the cumulative hazard 1 - prod_{i<=h} (1 - p_i), non-decreasing in h);
+for ``output="value"``, the h-step Q estimate Q_h = sum_{i<=h} gamma^i r_i + gamma^(h+1) V_h from
+the reward head r and the value head V. J and the losses are built on it in ``gcgjax.targets``.
+
+Speed choices (measure with experiments/bench_graph.py): the encoder runs on B observations only;
+the output heads (and with ``lstm_inputs="precompute"`` the action branch and the input
+projection W x) run on all K*H steps at once as big GEMMs, so the unrolled (static Python loop)
+recurrence holds only h @ U and the fused gates ("per_step" computes the inputs inside the loop:
+more kernels, but no [H, B, K, 4u] intermediate — maybe better for big K: measure); the
+recurrence has a hand-written backward (``mi_lstm_unroll``: per step one fused op + one GEMM;
+the weight gradients as one GEMM/reduction over all steps); convolutions are patch extraction +
+one einsum (a batched GEMM under a seed vmap, where a ``lax.conv`` would become a slow grouped
+convolution: 5.7x slower vmapped updates on CPU).
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from gcgjax.config import Config, ModelConfig
+
+_PRECISION = {"default": jax.lax.Precision.DEFAULT, "high": jax.lax.Precision.HIGH,
+              "highest": jax.lax.Precision.HIGHEST}
+
+xavier = nn.initializers.xavier_uniform()
+
+
+def precision_of(model: ModelConfig) -> jax.lax.Precision:
+    """The pinned matmul precision of a model config."""
+    return _PRECISION[model.matmul_precision]
+
+
+def same_padding(n: int, k: int, s: int) -> tuple[int, int, int]:
+    """TF/XLA "SAME" padding of one spatial dim: (out, pad_lo, pad_hi)."""
+    out = -(-n // s)
+    total = max((out - 1) * s + k - n, 0)
+    return out, total // 2, total - total // 2
+
+
+def conv_patches_einsum(x: jax.Array, kernel: jax.Array, stride: int,
+                        precision: jax.lax.Precision) -> jax.Array:
+    """SAME convolution as patch extraction + one GEMM.
+
+    x: f32[B, h, w, C]; kernel: f32[k, k, C, O] -> f32[B, oh, ow, O]. When k is a multiple of the
+    stride s, the padded image is cut into s×s blocks (space-to-depth) and only (k/s)^2 shifted
+    slices are needed; otherwise k^2 strided slices.
+    """
+    k, _, c, o = kernel.shape
+    b, h, w, _ = x.shape
+    oh, ph0, ph1 = same_padding(h, k, stride)
+    ow, pw0, pw1 = same_padding(w, k, stride)
+    if k % stride == 0:
+        q = k // stride
+        hb, wb = oh - 1 + q, ow - 1 + q  # blocks needed per dim
+        x = jnp.pad(x, ((0, 0), (ph0, hb * stride - h - ph0), (pw0, wb * stride - w - pw0), (0, 0)))
+        x = x.reshape(b, hb, stride, wb, stride, c).transpose(0, 1, 3, 2, 4, 5)  # b,hb,wb,s,s,c
+        cols = [x[:, i:i + oh, j:j + ow] for i in range(q) for j in range(q)]
+        p = jnp.stack(cols, axis=3).reshape(b, oh, ow, q, q, stride, stride, c)
+        kr = kernel.reshape(q, stride, q, stride, c, o).transpose(0, 2, 1, 3, 4, 5)
+        return jnp.einsum("bhwijuvc,ijuvco->bhwo", p, kr, precision=precision)
+    x = jnp.pad(x, ((0, 0), (ph0, ph1), (pw0, pw1), (0, 0)))
+    cols = [x[:, i:i + stride * (oh - 1) + 1:stride, j:j + stride * (ow - 1) + 1:stride]
+            for i in range(k) for j in range(k)]
+    p = jnp.stack(cols, axis=3).reshape(b, oh, ow, k, k, c)
+    return jnp.einsum("bhwijc,ijco->bhwo", p, kernel, precision=precision)
+
+
+class Conv(nn.Module):
+    """SAME conv + bias, Xavier init, computed per ``impl`` ("einsum" or "lax")."""
+
+    features: int
+    kernel_size: int
+    stride: int
+    impl: str
+    precision: jax.lax.Precision
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        k = self.kernel_size
+        kernel = self.param("kernel", xavier, (k, k, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        if self.impl == "einsum":
+            y = conv_patches_einsum(x, kernel, self.stride, self.precision)
+        else:
+            y = jax.lax.conv_general_dilated(x, kernel, (self.stride, self.stride), "SAME",
+                                             dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                             precision=self.precision)
+        return y + bias
+
+
+def _mi_step(c, h, wx, u, alpha, beta1, beta2, bias, precision):
+    """One MI-LSTM step; also returns the pre-activation and U h (residuals of the backward)."""
+    uh = jnp.einsum("...u,ug->...g", h, u, precision=precision)
+    pre = (alpha * wx + beta1) * uh + (beta2 * wx + bias)
+    i, f, g, o = jnp.split(pre, 4, axis=-1)
+    c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+    h = jax.nn.sigmoid(o) * jnp.tanh(c)
+    return c, h, pre, uh
+
+
+def mi_lstm_unroll_reference(c0, h0, wx, u, alpha, beta1, beta2, bias, precision):
+    """Plain unrolled MI-LSTM (autodiff through the loop). wx: f32[T, ..., 4u] -> hs f32[T, ..., u].
+
+    ``bias`` includes the forget-gate bias. The reference for ``mi_lstm_unroll``."""
+    c, h, hs = c0, h0, []
+    for t in range(wx.shape[0]):
+        c, h, _, _ = _mi_step(c, h, wx[t], u, alpha, beta1, beta2, bias, precision)
+        hs.append(h)
+    return jnp.stack(hs)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(8,))
+def mi_lstm_unroll(c0, h0, wx, u, alpha, beta1, beta2, bias, precision):
+    """Same as ``mi_lstm_unroll_reference``, with a hand-written backward pass.
+
+    The backward runs only what is sequential inside the loop (one fused elementwise op and
+    one (dpre * m) @ U^T GEMM per step); the gradients of U, alpha, beta1, beta2, bias and W x are
+    then one GEMM / one fused reduction over all steps, instead of a few small kernels per step
+    (autodiff of the unrolled loop). Fewer, larger kernels on GPU.
+    """
+    return mi_lstm_unroll_reference(c0, h0, wx, u, alpha, beta1, beta2, bias, precision)
+
+
+def _unroll_fwd(c0, h0, wx, u, alpha, beta1, beta2, bias, precision):
+    c, h, hs, cs, pres, uhs = c0, h0, [], [c0], [], []
+    for t in range(wx.shape[0]):
+        c, h, pre, uh = _mi_step(c, h, wx[t], u, alpha, beta1, beta2, bias, precision)
+        hs.append(h), cs.append(c), pres.append(pre), uhs.append(uh)
+    hs = jnp.stack(hs)
+    res = (h0, hs, jnp.stack(cs), jnp.stack(pres), jnp.stack(uhs), wx, u, alpha, beta1, beta2)
+    return hs, res
+
+
+def _unroll_bwd(precision, res, dhs):
+    h0, hs, cs, pres, uhs, wx, u, alpha, beta1, beta2 = res
+    n = wx.shape[0]
+    mul = alpha * wx + beta1                      # d pre / d (U h), all steps (fused)
+    dh_next = jnp.zeros_like(h0)
+    dc_next = jnp.zeros_like(h0)
+    dpres = [None] * n
+    for t in reversed(range(n)):
+        i, f, g, o = jnp.split(pres[t], 4, axis=-1)
+        i, f, g, o = jax.nn.sigmoid(i), jax.nn.sigmoid(f), jnp.tanh(g), jax.nn.sigmoid(o)
+        tc = jnp.tanh(cs[t + 1])
+        dh = dhs[t] + dh_next
+        dc = dc_next + dh * o * (1.0 - tc * tc)
+        dpre = jnp.concatenate([dc * g * i * (1.0 - i), dc * cs[t] * f * (1.0 - f),
+                                dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o)], axis=-1)
+        dc_next = dc * f
+        dh_next = jnp.einsum("...g,ug->...u", dpre * mul[t], u, precision=precision)
+        dpres[t] = dpre
+    dpre = jnp.stack(dpres)                       # [T, ..., 4u]
+    duh = dpre * mul
+    hprev = jnp.concatenate([h0[None], hs[:-1]], axis=0)
+    axes = tuple(range(dpre.ndim - 1))
+    du = jnp.einsum("t...u,t...g->ug", hprev, duh, precision=precision)
+    dwx = dpre * (alpha * uhs + beta2)
+    dalpha = jnp.sum(dpre * wx * uhs, axis=axes)
+    dbeta1 = jnp.sum(dpre * uhs, axis=axes)
+    dbeta2 = jnp.sum(dpre * wx, axis=axes)
+    dbias = jnp.sum(dpre, axis=axes)
+    return dc_next, dh_next, dwx, du, dalpha, dbeta1, dbeta2, dbias
+
+
+mi_lstm_unroll.defvjp(_unroll_fwd, _unroll_bwd)
+
+
+class MILSTM(nn.Module):
+    """Multiplicative-integration LSTM cell (Wu et al. 2016).
+
+    pre = alpha*(W x)*(U h) + beta1*(U h) + beta2*(W x) + b; gates (i, f, g, o); forget bias 1.
+    (The reference's extra tanh squash of the pre-activations is not reproduced.) ``project``
+    computes W x (for one step or for all steps at once), ``step`` the rest.
+    """
+
+    units: int
+    in_features: int
+    precision: jax.lax.Precision
+
+    def setup(self) -> None:
+        u4 = 4 * self.units
+        self.W = self.param("W", xavier, (self.in_features, u4))
+        self.U = self.param("U", xavier, (self.units, u4))
+        self.alpha = self.param("alpha", lambda k, s: 1.0 + 0.1 * jax.random.normal(k, s), (u4,))
+        self.beta1 = self.param("beta1", lambda k, s: 0.5 + 0.1 * jax.random.normal(k, s), (u4,))
+        self.beta2 = self.param("beta2", lambda k, s: 0.5 + 0.1 * jax.random.normal(k, s), (u4,))
+        self.bias = self.param("bias", nn.initializers.zeros, (u4,))
+
+    def project(self, x: jax.Array) -> jax.Array:
+        """x: f32[..., D] -> W x: f32[..., 4u]."""
+        return jnp.einsum("...d,dg->...g", x, self.W, precision=self.precision)
+
+    def step(self, c: jax.Array, h: jax.Array, wx: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """One step from (c, h) f32[..., u] and W x f32[..., 4u] -> new (c, h)."""
+        forget = jnp.zeros((4 * self.units,)).at[self.units:2 * self.units].set(1.0)
+        c, h, _, _ = _mi_step(c, h, wx, self.U, self.alpha, self.beta1, self.beta2,
+                              self.bias + forget, self.precision)
+        return c, h
+
+    def __call__(self, c, h, wx):
+        return self.step(c, h, wx)
+
+    def unroll(self, c: jax.Array, h: jax.Array, wx: jax.Array) -> jax.Array:
+        """All steps from precomputed W x f32[T, ..., 4u] -> hs f32[T, ..., u] (custom backward)."""
+        forget = jnp.zeros((4 * self.units,)).at[self.units:2 * self.units].set(1.0)
+        return mi_lstm_unroll(c, h, wx, self.U, self.alpha, self.beta1, self.beta2,
+                              self.bias + forget, self.precision)
+
+
+class MLP(nn.Module):
+    """Dense layers, ReLU after each (``final_relu``) or after all but the last."""
+
+    widths: Sequence[int]
+    precision: jax.lax.Precision
+    final_relu: bool = True
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, n in enumerate(self.widths):
+            x = nn.Dense(n, kernel_init=xavier, precision=self.precision)(x)
+            if self.final_relu or i < len(self.widths) - 1:
+                x = nn.relu(x)
+        return x
+
+
+class GCGNet(nn.Module):
+    """Encoder, action branch, MI-LSTM, per-step heads (SPEC §2)."""
+
+    cfg: Config
+
+    def setup(self) -> None:
+        m = self.cfg.model
+        prec = precision_of(m)
+        self.convs = [Conv(ch, k, s, m.conv_impl, prec)
+                      for ch, k, s in zip(m.conv_channels, m.conv_kernels, m.conv_strides)]
+        self.obs_fc = MLP(tuple(m.obs_fc) + (2 * m.lstm_units,), prec)
+        self.action_fc = MLP(tuple(m.action_fc), prec)
+        self.lstm = MILSTM(m.lstm_units, m.action_fc[-1], prec)
+        self.head = MLP(tuple(m.head_fc) + (1,), prec, final_relu=False)
+        if self.cfg.output == "value":
+            self.value_head = MLP(tuple(m.head_fc) + (1,), prec, final_relu=False)
+
+    def encode(self, obs: jax.Array) -> jax.Array:
+        """obs: uint8[B, h, w, F] -> z f32[B, 2u] (the LSTM's initial (c, h))."""
+        x = (obs.astype(jnp.float32) - 127.5) / 255.0
+        for conv in self.convs:
+            x = nn.relu(conv(x))
+        return self.obs_fc(x.reshape(x.shape[0], -1))
+
+    def predict(self, z: jax.Array, actions: jax.Array) -> jax.Array:
+        """z: f32[B, 2u]; actions: f32[B, K, H, A] -> out f32[B, K, H]."""
+        b, k, horizon, _ = actions.shape
+        u = self.cfg.model.lstm_units
+        c0 = jnp.broadcast_to(z[:, None, :u], (b, k, u))
+        h0 = jnp.broadcast_to(z[:, None, u:], (b, k, u))
+        acts = jnp.moveaxis(actions, 2, 0)                   # [H, B, K, A] time-major
+        if self.cfg.model.lstm_inputs == "precompute":       # all steps in one GEMM each
+            wx = self.lstm.project(self.action_fc(acts))     # [H, B, K, 4u]
+            hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
+        else:
+            c, h, hs = c0, h0, []
+            for t in range(horizon):                         # static unroll: H small and fixed
+                c, h = self.lstm(c, h, self.lstm.project(self.action_fc(acts[t])))
+                hs.append(h)
+            hs = jnp.stack(hs)                               # [H, B, K, u]
+        y = jnp.moveaxis(self.head(hs)[..., 0], 0, -1)       # [B, K, H]
+        if self.cfg.output == "value":
+            v = jnp.moveaxis(self.value_head(hs)[..., 0], 0, -1)
+            disc = self.cfg.gamma ** jnp.arange(horizon, dtype=jnp.float32)
+            return jnp.cumsum(disc * y, axis=-1) + self.cfg.gamma * disc * v
+        if self.cfg.increasing:
+            return increasing_logits(y)
+        return y
+
+    def __call__(self, obs: jax.Array, actions: jax.Array) -> jax.Array:
+        return self.predict(self.encode(obs), actions)
+
+
+def increasing_logits(step_logits: jax.Array) -> jax.Array:
+    """Logits of the cumulative hazard 1 - prod_{i<=h} (1 - sigmoid(l_i)) along the last axis.
+
+    Computed in log space: S_h = sum_{i<=h} log(1 - p_i) = sum log_sigmoid(-l_i) (<= 0,
+    non-increasing), logit = log(1 - e^S) - S = log(-expm1(S)) - S, non-decreasing in h. S is kept
+    <= -1e-30 so the logit stays finite (about -69) when every p_i underflows.
+    """
+    s = jnp.cumsum(jax.nn.log_sigmoid(-step_logits), axis=-1)
+    s = jnp.minimum(s, -1e-30)
+    return jnp.log(-jnp.expm1(s)) - s
+
+
+@dataclasses.dataclass(frozen=True)
+class Graph:
+    """The graph of one config: a hashable, static object (close over it or mark it static).
+
+    All methods are pure functions of ``params`` (a Flax variables dict) and work under jit/vmap.
+    """
+
+    cfg: Config
+
+    @property
+    def net(self) -> GCGNet:
+        return GCGNet(self.cfg)
+
+    def init(self, key: jax.Array) -> dict:
+        """Parameters from dummy inputs of ``cfg.model`` shapes."""
+        m = self.cfg.model
+        obs = jnp.zeros((1,) + tuple(m.obs_shape), jnp.uint8)
+        actions = jnp.zeros((1, 1, self.cfg.horizon, m.action_dim), jnp.float32)
+        return self.net.init(key, obs, actions)
+
+    def encode(self, params: dict, obs: jax.Array) -> jax.Array:
+        """obs: uint8[B, h, w, F] -> z: f32[B, 2 * lstm_units]."""
+        return self.net.apply(params, obs, method=GCGNet.encode)
+
+    def predict(self, params: dict, z: jax.Array, actions: jax.Array) -> jax.Array:
+        """z: f32[B, 2u], actions: f32[B, K, H, A] -> f32[B, K, H] (see module docstring)."""
+        return self.net.apply(params, z, actions, method=GCGNet.predict)
+
+    def apply(self, params: dict, obs: jax.Array, actions: jax.Array) -> jax.Array:
+        """obs: uint8[B, h, w, F], actions: f32[B, K, H, A] -> f32[B, K, H]; encoder B times."""
+        return self.predict(params, self.encode(params, obs), actions)
+
+
+def num_params(params: dict) -> int:
+    return sum(x.size for x in jax.tree.leaves(params))

@@ -1,0 +1,106 @@
+"""Config validation, dotted overrides, variants and the design grid."""
+import dataclasses
+
+import pytest
+
+from gcgjax import variants
+from gcgjax.config import Config, ExploreConfig, PlannerConfig, TrainConfig, override
+
+
+def test_defaults_are_the_papers_method():
+    c = Config()
+    assert (c.output, c.horizon, c.bootstrap, c.loss, c.window_end) == ("collision", 16, False,
+                                                                        "ce", "extend")
+    assert c.label_steps == 16 and c.obs_steps == 1
+    assert c.planner.num_samples == 4096 and c.planner.target_samples == 100
+    assert c.optim.lr == 1e-4 and c.optim.adam_eps == 1e-4 and c.optim.clip_norm == 10.0
+    assert c.train.updates_per_step == 4 and c.train.target_update_every == 5000
+
+
+def test_derived_sizes():
+    c = Config(output="value", loss="mse", horizon=1, label_horizon=5, bootstrap=True)
+    assert c.label_steps == 5 and c.obs_steps == 6
+    assert Config(horizon=7).label_steps == 7
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(output="value", loss="ce"), "`loss`"),
+    (dict(increasing=True, output="value", loss="mse"), "`increasing`"),
+    (dict(horizon=0), "`horizon`"),
+    (dict(horizon=4, label_horizon=8), "`label_horizon`"),
+    (dict(horizon=1, label_horizon=5), "`label_horizon`"),            # N > H needs value+bootstrap
+    (dict(label_horizon=0), "`label_horizon`"),
+    (dict(nstep_average=True), "`nstep_average`"),
+    (dict(gamma=1.5), "`gamma`"),
+    (dict(output="banana"), "`output`"),
+    (dict(explore=ExploreConfig(epsilon=((0, 1.0), (0, 0.5)))), "`explore.epsilon`"),
+    (dict(explore=ExploreConfig(epsilon=((0, 2.0),))), "`explore.epsilon`"),
+    (dict(explore=ExploreConfig(gaussian_sigma=())), "`explore.gaussian_sigma`"),
+    (dict(train=TrainConfig(batch_size=0)), "`train.batch_size`"),
+    (dict(train=TrainConfig(learning_starts=-1)), "`train.learning_starts`"),
+    (dict(planner=PlannerConfig(cem_elites=300)), "`planner.cem_elites`"),
+    (dict(planner=PlannerConfig(num_samples=0)), "`planner.num_samples`"),
+    (dict(planner=PlannerConfig(kind="mppi")), "`planner.kind`"),
+])
+def test_bad_configs_name_the_field(kw, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        Config(**kw)
+
+
+def test_h1_without_bootstrap_is_allowed():
+    Config(output="value", loss="mse", horizon=1, bootstrap=False)
+
+
+def test_override_dotted_and_errors():
+    c = override(Config(), {"planner.num_samples": 256, "horizon": 4, "train.batch_size": 8})
+    assert (c.planner.num_samples, c.horizon, c.train.batch_size) == (256, 4, 8)
+    assert c.planner.cem_elites == Config().planner.cem_elites
+    for bad in ({"planner.nope": 1}, {"nope": 1}, {"a.b.c": 1}, {"planner": 3}):
+        with pytest.raises(ValueError, match="unknown config field"):
+            override(Config(), bad)
+    with pytest.raises(ValueError, match="train.batch_size"):
+        override(Config(), {"train.batch_size": -3})
+
+
+def test_frozen_and_replace():
+    c = Config()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.horizon = 3  # type: ignore[misc]
+    assert c.replace(horizon=3).horizon == 3
+    assert hash(c) == hash(Config())  # hashable: usable as a jit static argument
+
+
+def test_variants_build_and_validate():
+    for name in variants.names():
+        c = variants.get(name)
+        assert isinstance(c, Config)
+        Config(**{f.name: getattr(c, f.name) for f in dataclasses.fields(c)})  # re-validates
+    v = variants.VARIANTS
+    assert v["dql"].horizon == 1 and v["dql"].label_steps == 1 and v["dql"].bootstrap
+    assert v["nstep_dql"].label_steps == 5 and v["nstep_dql"].nstep_average
+    assert v["nstep_dql10"].label_steps == 10
+    assert v["maql5"].horizon == 5 and v["maql10"].horizon == 10 and v["maql5"].output == "value"
+    assert v["random"].policy == "random"
+    assert v["collision_bootstrap"].bootstrap and not v["collision_nobootstrap"].bootstrap
+
+
+def test_design_grid():
+    g = variants.design_grid()
+    assert len(g) == 28 and set(g) == {r + c for r in "ABCDEFG" for c in "0123"}
+    assert g["F1"] == variants.get("collision_nobootstrap")
+    assert g["A2"].horizon == 5 and g["A2"].prioritized and g["A2"].window_end == "clip"
+    assert g["G3"].increasing and g["G3"].loss == "ce" and g["G3"].window_end == "extend"
+    assert g["E0"].loss == "mse" and g["E0"].output == "collision"
+    assert not g["C1"].bootstrap and g["B1"].bootstrap
+
+
+def test_unknown_variant_lists_names():
+    with pytest.raises(ValueError, match="collision_nobootstrap"):
+        variants.get("ourz")
+
+
+def test_tyro_parses_config():
+    tyro = pytest.importorskip("tyro")
+    c = tyro.cli(Config, args=["--horizon", "4", "--planner.num-samples", "64",
+                               "--output", "value", "--loss", "mse"])
+    assert (c.horizon, c.planner.num_samples, c.output) == (4, 64, "value")

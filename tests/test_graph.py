@@ -1,0 +1,213 @@
+"""The navigation graph: shapes, einsum convs, shared encoder, increasing outputs, value Q_h."""
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gcgjax import learner
+from gcgjax.config import Config, ModelConfig
+from gcgjax.graph import GCGNet, Graph, conv_patches_einsum, increasing_logits
+
+TINY = ModelConfig(conv_channels=(4, 8, 8), obs_fc=(16,), lstm_units=8, action_fc=(8, 8),
+                   head_fc=(8,))
+
+
+def tiny(**kw) -> Config:
+    return Config(model=TINY, horizon=4, **kw)
+
+
+_PARAMS = {}
+_INIT = jax.jit(partial(learner.init, tiny(output="value", loss="mse")))
+
+
+def init_state(seed: int = 0):
+    """``learner.init`` of the tiny value config (its params are a superset of the collision
+    model's), compiled once: threefry-heavy inits take seconds to compile on CPU, so tests
+    (here and in test_learner) share it."""
+    if seed not in _PARAMS:
+        _PARAMS[seed] = _INIT(jax.random.key(seed))
+    return _PARAMS[seed]
+
+
+def params_for(seed: int = 0) -> dict:
+    """Xavier-initialised tiny params (see ``init_state``)."""
+    return init_state(seed).params
+
+
+def fake_params(cfg: Config, seed: int = 0) -> dict:
+    """Deterministic, RNG-free params of the right shapes (cheap: no threefry to compile).
+
+    Weights ~ scaled sines (distinct per seed and leaf), biases small, MI-LSTM gains near their
+    init means. Used where a test needs *some* params, not Xavier ones."""
+    shapes = jax.eval_shape(Graph(cfg).init, jax.random.key(0))
+    leaves, tree = jax.tree.flatten_with_path(shapes)
+    out = []
+    for i, (path, x) in enumerate(leaves):
+        name = str(path[-1])
+        t = np.sin(np.arange(x.size, dtype=np.float64) * (0.7 + 0.1 * seed) + i + 3 * seed)
+        t = t.reshape(x.shape)
+        if "alpha" in name:
+            t = 1.0 + 0.1 * t
+        elif "beta" in name:
+            t = 0.5 + 0.1 * t
+        elif "bias" in name:
+            t = 0.05 * t
+        else:
+            t = t * np.sqrt(3.0 / (x.shape[-2] if x.ndim > 1 else 1)) * (
+                1.0 if x.ndim == 2 else np.sqrt(1.0 / np.prod(x.shape[:-2])))
+        out.append(jnp.asarray(t, jnp.float32))
+    return jax.tree.unflatten(tree, out)
+
+
+def inputs(b=2, k=3, h=4, key=0):
+    k1, k2 = jax.random.split(jax.random.key(key))
+    obs = jax.random.randint(k1, (b, 36, 64, 4), 0, 256).astype(jnp.uint8)
+    act = jax.random.uniform(k2, (b, k, h, 1), minval=-1, maxval=1)
+    return obs, act
+
+
+def test_full_size_shapes():
+    p = jax.eval_shape(Graph(Config()).init, jax.random.key(0))["params"]
+    assert p["convs_0"]["kernel"].shape == (8, 8, 4, 32)
+    assert p["convs_2"]["kernel"].shape == (3, 3, 64, 64)
+    assert p["obs_fc"]["Dense_0"]["kernel"].shape == (5 * 8 * 64, 256)   # 5x8x64 after convs
+    assert p["obs_fc"]["Dense_1"]["kernel"].shape == (256, 128)
+    assert p["lstm"]["U"].shape == (64, 256) and p["lstm"]["W"].shape == (128, 256)
+    assert p["head"]["Dense_0"]["kernel"].shape == (64, 16)
+    assert p["action_fc"]["Dense_1"]["kernel"].shape == (16, 128)
+    assert "value_head" not in p
+
+
+def test_init_distributions():
+    p = params_for(0)["params"]
+    np.testing.assert_allclose(p["lstm"]["alpha"].mean(), 1.0, atol=0.08)
+    np.testing.assert_allclose(p["lstm"]["beta1"].mean(), 0.5, atol=0.08)
+    assert 0.05 < float(p["lstm"]["beta2"].std()) < 0.15
+    assert float(jnp.abs(p["obs_fc"]["Dense_0"]["bias"]).max()) == 0.0
+    w = p["obs_fc"]["Dense_0"]["kernel"]                 # Xavier uniform: sqrt(6/(fan_in+out))
+    lim = np.sqrt(6 / (w.shape[0] + w.shape[1]))
+    assert float(jnp.abs(w).max()) <= lim and float(jnp.abs(w).max()) > 0.9 * lim
+
+
+# conv1 and conv2 of the real graph (space-to-depth path), and the generic strided path; conv3
+# (3x3 s1) is covered by test_lax_and_einsum_graphs_agree.
+@pytest.mark.parametrize("k, s, hw, c", [(8, 4, (36, 64), 4), (4, 2, (9, 16), 3), (3, 2, (7, 9), 2)])
+def test_einsum_conv_equals_lax_conv(k, s, hw, c):
+    x = jax.random.normal(jax.random.key(1), (2,) + hw + (c,))
+    w = jax.random.normal(jax.random.key(2), (k, k, c, 5))
+    hi = jax.lax.Precision.HIGHEST
+    ref = jax.lax.conv_general_dilated(x, w, (s, s), "SAME",
+                                       dimension_numbers=("NHWC", "HWIO", "NHWC"), precision=hi)
+    got = jax.jit(conv_patches_einsum, static_argnums=(2, 3))(x, w, s, hi)
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-4)
+
+
+def test_lax_and_einsum_graphs_agree():
+    obs, act = inputs()
+    g1 = Graph(tiny())
+    g2 = Graph(tiny().replace(model=ModelConfig(**{**TINY.__dict__, "conv_impl": "lax"})))
+    p = params_for(0)
+    np.testing.assert_allclose(jax.jit(g1.apply)(p, obs, act), jax.jit(g2.apply)(p, obs, act),
+                               atol=1e-5)
+
+
+def test_encoder_runs_once_per_observation():
+    cfg = tiny()
+    g = Graph(cfg)
+    p = params_for(0)
+    obs, act = inputs(b=2, k=5)
+    out, state = jax.jit(lambda p, o, a: GCGNet(cfg).apply(
+        p, o, a, capture_intermediates=True, mutable=["intermediates"]))(p, obs, act)
+    conv_calls = state["intermediates"]["convs_0"]["__call__"]
+    assert len(conv_calls) == 1 and conv_calls[0].shape[0] == 2        # B, not B*K
+    assert out.shape == (2, 5, 4)
+    # the K sequences sharing one encoding equal K separate single-sequence calls
+    apply = jax.jit(g.apply)
+    for k in range(5):
+        np.testing.assert_allclose(out[:, k], apply(p, obs, act[:, k:k + 1])[:, 0],
+                                   rtol=1e-5, atol=1e-6)
+
+
+def test_increasing_logits_match_numpy_cumulative_hazard():
+    l = np.array([[-3.0, 0.5, -1.0, 2.0], [-40.0, -90.0, -200.0, 30.0]], np.float32)
+    p = 1 / (1 + np.exp(-l.astype(np.float64)))
+    cum = -np.expm1(np.cumsum(np.log1p(-p), axis=-1))
+    got = np.asarray(jax.nn.sigmoid(increasing_logits(jnp.asarray(l))))
+    np.testing.assert_allclose(got[0], cum[0], rtol=1e-5)
+    np.testing.assert_allclose(got[1], cum[1], rtol=1e-4)
+    assert np.all(np.isfinite(np.asarray(increasing_logits(jnp.asarray(l)))))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_increasing_outputs_hold_for_random_params(seed):
+    g = Graph(tiny(increasing=True))
+    p = params_for(seed)
+    p = jax.tree.map(lambda x: x * 3.0, p)  # push the heads into saturation too
+    obs, act = inputs(b=2, k=16, key=seed)
+    out = np.asarray(jax.jit(g.apply)(p, obs, act))
+    assert np.all(np.isfinite(out)) and np.all(np.diff(out, axis=-1) >= 0)
+    plain = np.asarray(jax.jit(Graph(tiny()).apply)(p, obs, act))
+    assert np.any(np.diff(plain, axis=-1) < 0)  # the constraint is what makes them increasing
+
+
+def test_value_output_is_discounted_q():
+    cfg = tiny(output="value", loss="mse", gamma=0.9)
+    g = Graph(cfg)
+    p = params_for(1)
+    obs, act = inputs()
+    q, st = jax.jit(lambda p, o, a: GCGNet(cfg).apply(
+        p, o, a, capture_intermediates=True, mutable=["intermediates"]))(p, obs, act)
+    r = np.asarray(st["intermediates"]["head"]["__call__"][0])[..., 0]        # [H, B, K]
+    v = np.asarray(st["intermediates"]["value_head"]["__call__"][0])[..., 0]
+    r, v = np.moveaxis(r, 0, -1), np.moveaxis(v, 0, -1)
+    ref = np.stack([sum(0.9 ** i * r[..., i] for i in range(h + 1)) + 0.9 ** (h + 1) * v[..., h]
+                    for h in range(4)], -1)
+    np.testing.assert_allclose(q, ref, rtol=1e-5, atol=1e-6)
+
+
+def test_vmapped_seeds_equal_one_by_one():
+    g = Graph(tiny())
+    cfg = tiny()
+    ps = jax.tree.map(lambda *x: jnp.stack(x), fake_params(cfg, 0), fake_params(cfg, 1),
+                      fake_params(cfg, 2))
+    obs, act = inputs()
+    obs3 = jnp.stack([obs, obs[::-1], obs])
+    out = jax.jit(jax.vmap(g.apply))(ps, obs3, jnp.stack([act] * 3))
+    apply = jax.jit(g.apply)
+    for s in range(3):
+        p = jax.tree.map(lambda x: x[s], ps)
+        np.testing.assert_allclose(out[s], apply(p, obs3[s], act), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(out[0], out[1])  # seeds differ
+
+
+def test_lstm_input_modes_agree():
+    obs, act = inputs()
+    a = tiny()
+    b = a.replace(model=ModelConfig(**{**TINY.__dict__, "lstm_inputs": "per_step"}))
+    p = fake_params(a)
+    np.testing.assert_allclose(jax.jit(Graph(a).apply)(p, obs, act),
+                               jax.jit(Graph(b).apply)(p, obs, act), rtol=1e-5, atol=1e-6)
+
+
+def test_custom_lstm_backward_equals_autodiff():
+    from gcgjax.graph import mi_lstm_unroll, mi_lstm_unroll_reference
+    hi = jax.lax.Precision.HIGHEST
+    ks = jax.random.split(jax.random.key(5), 9)
+    t, b, k, u = 3, 2, 3, 4
+    args = (jax.random.normal(ks[0], (b, k, u)), jax.random.normal(ks[1], (b, k, u)),
+            jax.random.normal(ks[2], (t, b, k, 4 * u)), 0.5 * jax.random.normal(ks[3], (u, 4 * u)),
+            1 + 0.1 * jax.random.normal(ks[4], (4 * u,)), 0.5 + 0.1 * jax.random.normal(ks[5], (4 * u,)),
+            0.5 + 0.1 * jax.random.normal(ks[6], (4 * u,)), 0.1 * jax.random.normal(ks[7], (4 * u,)))
+    w = jax.random.normal(ks[8], (t, b, k, u))
+
+    def scalar(fn):
+        return jax.jit(jax.value_and_grad(lambda *a: jnp.sum(w * fn(*a, hi) ** 2),
+                                          argnums=tuple(range(8))))
+
+    (v1, g1), (v2, g2) = scalar(mi_lstm_unroll)(*args), scalar(mi_lstm_unroll_reference)(*args)
+    np.testing.assert_allclose(v1, v2, rtol=1e-6)
+    for a, r in zip(g1, g2):
+        np.testing.assert_allclose(a, r, rtol=1e-4, atol=1e-5)

@@ -1,0 +1,88 @@
+"""Train state, update step, target updates; seeds under vmap equal seeds one by one."""
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcgjax import learner as L
+from gcgjax.batch import Batch
+from gcgjax.config import OptimConfig, PlannerConfig
+from test_graph import fake_params, init_state, tiny
+
+
+def state_for(cfg, seed=0):
+    p = fake_params(cfg, seed)
+    return L.TrainState(params=p, target_params=p, opt_state=L.init_opt_state(cfg, p),
+                        n_updates=jnp.zeros((), jnp.int32), target_ready=jnp.zeros((), bool))
+
+
+def batch_for(cfg, b=4, key=0):
+    n, t = cfg.label_steps, cfg.obs_steps
+    k = jax.random.split(jax.random.key(key), 3)
+    done = jnp.zeros((b, n)).at[0, n // 2].set(1.0).at[1, 1].set(1.0)
+    crash = jnp.zeros((b, n)).at[0, n // 2].set(1.0)
+    return Batch(obs=jax.random.randint(k[0], (b, t, 36, 64, 4), 0, 256).astype(jnp.uint8),
+                 actions=jax.random.uniform(k[1], (b, cfg.horizon, 1), minval=-1, maxval=1),
+                 rewards=jnp.where(crash > 0, 0.0, 2.0), crash=crash, done=done)
+
+
+def stack(*trees):
+    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
+
+
+def test_init():
+    s = init_state(0)  # jit(L.init) of a tiny config, shared with test_graph
+    assert int(s.n_updates) == 0 and not bool(s.target_ready)
+    assert jax.tree.leaves(s.opt_state)[1].shape == (sum(x.size for x in jax.tree.leaves(s.params)),)
+    jax.tree.map(np.testing.assert_array_equal, s.params, s.target_params)
+
+
+def test_update_reduces_loss_on_a_fixed_batch():
+    cfg = tiny(optim=OptimConfig(lr=3e-3))
+    state, batch = state_for(cfg), batch_for(cfg)
+    step = jax.jit(partial(L.update, cfg))
+    losses = []
+    for i in range(15):
+        state, m = step(state, batch, jax.random.key(i))
+        losses.append(float(m["loss"]))
+        assert np.isfinite(m["grad_norm"]) and float(m["grad_norm"]) > 0
+    assert int(state.n_updates) == 15
+    assert losses[-1] < 0.7 * losses[0], losses
+    # the target network did not move
+    jax.tree.map(np.testing.assert_array_equal, state.target_params, state_for(cfg).params)
+
+
+def test_vmapped_update_equals_one_by_one():
+    cfg = tiny(output="value", loss="mse", bootstrap=True,
+               planner=PlannerConfig(target_samples=4)).replace(horizon=2)
+    states = stack(*[L.update_target(state_for(cfg, s)) for s in range(3)])
+    batches = stack(*[batch_for(cfg, key=s) for s in range(3)])
+    keys = jax.random.split(jax.random.key(7), 3)
+    new, m = jax.jit(jax.vmap(partial(L.update, cfg)))(states, batches, keys)
+    one = jax.jit(partial(L.update, cfg))
+    for s in range(3):
+        pick = lambda t: jax.tree.map(lambda x: x[s], t)  # noqa: E731
+        st, ms = one(pick(states), pick(batches), keys[s])
+        np.testing.assert_allclose(m["loss"][s], ms["loss"], rtol=1e-5)
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6),
+                     pick(new.params), st.params)
+    assert len(set(np.asarray(m["loss"]).round(6).tolist())) == 3   # seeds differ
+
+
+def test_target_updates_select_per_seed():
+    cfg = tiny()
+    s0 = state_for(cfg, 0)
+    moved = s0._replace(params=fake_params(cfg, 1))
+    u = L.update_target(moved)
+    assert bool(u.target_ready)
+    jax.tree.map(np.testing.assert_array_equal, u.target_params, moved.params)
+    states = stack(moved, moved, moved)
+    out = jax.jit(jax.vmap(L.maybe_update_target))(states, jnp.array([True, False, True]))
+    np.testing.assert_array_equal(out.target_ready, [True, False, True])
+    for s, want in ((0, moved.params), (1, s0.params), (2, moved.params)):
+        jax.tree.map(np.testing.assert_array_equal,
+                     jax.tree.map(lambda x: x[s], out.target_params), want)
+    # once ready, a later "no" keeps it ready
+    again = L.maybe_update_target(u, jnp.array(False))
+    assert bool(again.target_ready)

@@ -132,7 +132,8 @@ def run(cfg, out: Path, flags) -> int:
                         f"~{8e5 / sps / 3600:.1f} h here. A GPU is the place for full runs.")
             out_of_time = (flags.max_minutes is not None
                            and time.perf_counter() - wall0 > 60 * flags.max_minutes)
-            if step % t.checkpoint_every == 0 or step == t.total_steps or out_of_time:
+            crossed = step // t.checkpoint_every > (step - n) // t.checkpoint_every
+            if crossed or step == t.total_steps or out_of_time:
                 save(mngr, step, carry)
                 last_ckpt = step
             if out_of_time:

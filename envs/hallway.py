@@ -13,7 +13,10 @@ One ``step``:
 3. the episode ends (``done``) on a crash or when it reaches ``max_episode_steps`` steps;
 4. lifelong mode: after a crash the backup manoeuvre -- reverse at ``backup_speed`` with a steer
    drawn from U[-backup_steer, backup_steer] for ``backup_time`` s, each of ``backup_substeps``
-   poses collision checked, stopping at the last free one -- then ``backup_time`` s standing
+   poses collision checked, stopping at the last free one. When that reverse arc is blocked
+   before half its length (the car is wedged, e.g. angled into a wall), the car instead retraces
+   its own path to where it was ``trail`` steps ago -- free, since it drove there -- so a lifelong
+   car can never stay stuck crashing in place. Then ``backup_time`` s standing
    still, which changes nothing in this kinematic world. Its frames are not recorded and do not
    count as steps. A time-limit end does not move the car.
    Reset mode: a done episode teleports the car to the next restart pose (cycling through the MJCF's
@@ -51,6 +54,7 @@ class EnvState:
     t: jax.Array  # i32[]: steps since reset
     restart: jax.Array  # i32[]: index of the restart pose the car last started from
     key: jax.Array  # PRNG key (backup steering noise)
+    trail: jax.Array  # f32[M, 3]: start poses of the last M steps, oldest first (backup fallback)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +144,9 @@ class HallwayEnv:
         self.caster = camera.CASTERS[cfg.camera_backend](w, self.dirs)
         self.collider = collision.COLLIDERS[cfg.collision_backend](w)
         self.restarts = jnp.asarray(w.restarts, jnp.float32)
+        # Steps of driving that cover the backup's length: how far back a retrace goes.
+        step_len = cfg.speed * cfg.dt
+        self.trail_len = max(1, round(cfg.backup_speed * cfg.backup_time / step_len)) if step_len > 0 else 1
 
     # ---------------------------------------------------------------- pieces
     def render(self, pose):
@@ -172,7 +179,8 @@ class HallwayEnv:
         return EnvState(obs=obs, frame=frame, first=jnp.array(True), reward=jnp.zeros((), f32),
                         crash=jnp.array(False), done=jnp.array(False), pose=pose,
                         ep_steps=jnp.zeros((), i32), ep_distance=jnp.zeros((), f32),
-                        t=jnp.zeros((), i32), restart=idx.astype(i32), key=key)
+                        t=jnp.zeros((), i32), restart=idx.astype(i32), key=key,
+                        trail=jnp.broadcast_to(pose, (self.trail_len, 3)))
 
     def step(self, s: EnvState, action) -> EnvState:
         """One control step; action f32[1] steer in [-1, 1] (clipped)."""
@@ -185,10 +193,15 @@ class HallwayEnv:
         done = crash | (ep_steps >= cfg.max_episode_steps)
         key, k_back = jax.random.split(s.key)
         restart = s.restart
+        trail = jnp.concatenate([s.trail[1:], s.pose[None]])
         if cfg.mode == "lifelong":
             b_delta = jax.random.uniform(k_back, (), jnp.float32, -1.0, 1.0) * np.radians(cfg.backup_steer)
-            backed, _, _ = self._drive(pose, -cfg.backup_speed, b_delta, cfg.backup_time, cfg.backup_substeps)
+            backed, _, n_back = self._drive(pose, -cfg.backup_speed, b_delta, cfg.backup_time, cfg.backup_substeps)
+            wedged = n_back < (cfg.backup_substeps + 1) // 2
+            backed = jnp.where(wedged, trail[0], backed)
             pose = jnp.where(crash, backed, pose)
+            # After a retrace the older trail lies ahead of the car: restart it where the car is.
+            trail = jnp.where(crash & wedged, jnp.broadcast_to(pose, trail.shape), trail)
         else:
             nxt = (s.restart + 1) % self.restarts.shape[0]
             pose = jnp.where(done, self.restarts[nxt], pose)
@@ -203,4 +216,4 @@ class HallwayEnv:
             reward = jnp.where(crash, 0.0, cfg.speed)
         return EnvState(obs=obs, frame=frame, first=done, reward=reward.astype(jnp.float32), crash=crash,
                         done=done, pose=pose, ep_steps=ep_steps, ep_distance=ep_distance, t=s.t + 1,
-                        restart=restart, key=key)
+                        restart=restart, key=key, trail=trail)

@@ -142,3 +142,26 @@ def test_single_car_equals_batch(lifelong):
         single = jax.tree.map(np.asarray, one(jax.tree.map(lambda x: x[b], s0), acts[b]))
         for name in ("obs", "pose", "crash", "done", "reward", "ep_steps", "ep_distance", "restart"):
             np.testing.assert_array_equal(getattr(single, name), getattr(tr, name)[b], err_msg=name)
+
+
+def test_wedged_backup_retraces_its_path_instead_of_sticking():
+    # Facing the outer wall across the 5 m corridor, with a 12 m reverse arc: the inner block stops
+    # the reverse after ~2 of its 12 substeps, so the car retraces its own (free) path instead.
+    env = envs.make("empty_hallway", mode="lifelong", backup_speed=4.0, backup_steer=0.0)
+    start = jnp.array([19.0, 0.0, 0.0], jnp.float32)
+    s = env.reset(jax.random.PRNGKey(0)).replace(pose=start)
+    s = s.replace(trail=jnp.broadcast_to(start, s.trail.shape))
+    tr = jax.tree.map(np.asarray, jax.jit(lambda s: rollout(env, s, jnp.zeros((8, 1))))(s))
+    hits = np.nonzero(tr.crash)[0]
+    assert len(hits) >= 2, "drives into the wall again and again"
+    assert hits[0] <= 4
+    for t in hits:  # every crash puts the car back at a free pose it drove through
+        np.testing.assert_allclose(tr.pose[t], start, atol=1e-5)
+        assert not c_crash(env.world, tr.pose[t])
+    assert np.diff(hits).min() > 1, "never crashes twice in a row in place"
+    # With the default manoeuvre (3 m at 1 m/s) the same crash backs up along the arc, not retraced.
+    env1 = envs.make("empty_hallway", mode="lifelong", backup_steer=0.0)
+    s1 = env1.reset(jax.random.PRNGKey(0)).replace(pose=start)
+    tr1 = jax.tree.map(np.asarray, jax.jit(lambda s: rollout(env1, s, jnp.zeros((8, 1))))(s1))
+    t = int(np.argmax(tr1.crash))
+    assert tr1.crash[t] and tr1.pose[t, 0] < start[0] - 0.5 and not c_crash(env1.world, tr1.pose[t])

@@ -7,8 +7,8 @@ Prints a table: per seed count, the planning call (B observations per seed, K se
 steps) and the update step (batch, H) as (a) one jitted call per call, dispatch included, and
 (b) the per-call time of `--scan` calls fused in one lax.scan (what the training loop sees);
 XLA's FLOP count per call (cost analysis), achieved TFLOP/s and its fraction of the peak of the
-pinned precision (H100 SXM dense: fp32 67, TF32 494, bf16 989 TFLOP/s; n/a off H100 unless
---peak-tflops). A benchmark, not a test.
+pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32 494, bf16 989 TFLOP/s; n/a
+elsewhere unless --peak-tflops). A benchmark, not a test.
 """
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ def main() -> None:
     dev = jax.devices()[0]
     if a.peak_tflops is not None:
         peak_name, peak = "given", a.peak_tflops
-    elif "H100" in dev.device_kind:
+    elif "H100" in dev.device_kind or "H200" in dev.device_kind:  # same SMs and clocks
         peak_name, peak = H100_PEAK_TFLOPS[m.matmul_precision]
     else:
         peak_name, peak = "n/a", None

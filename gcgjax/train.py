@@ -98,10 +98,14 @@ def resolve(argv: list[str]):
         # The buffer never needs more than the run's steps (SPEC §6: 1e6 never fills).
         if not flags.resume:
             t = dataclasses.replace(t, replay_capacity=min(t.replay_capacity, t.total_steps + 1))
-        cfg = dataclasses.replace(cfg, train=t)
         import envs
-        if cfg.train.env not in envs.NAMES:
-            raise ValueError(f"unknown env {cfg.train.env!r}: expected one of {envs.NAMES}")
+        name, mode = t.env, t.env_mode
+        for m in ("lifelong", "reset"):  # an alias such as cluttered_hallway_reset fixes the mode
+            if name.endswith("_" + m) and name in envs.NAMES:
+                name, mode = name[: -len(m) - 1], m
+        t = dataclasses.replace(t, env=name, env_mode=mode)
+        cfg = dataclasses.replace(cfg, train=t)
+        envs.make(name, mode=mode, reward=cfg.output)  # unknown world / bad mode -> ValueError
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     return flags, cfg

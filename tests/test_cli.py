@@ -141,3 +141,12 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
     from gcgjax.driver import checkpoint_manager
     assert checkpoint_manager(out).latest_step() == 100
     assert [int(x["step"]) for x in _rows(out / "seed_0" / "progress.csv")] == [100]
+
+
+def test_env_alias_fixes_the_mode_and_is_resolved(tmp_path):
+    from gcgjax.train import resolve
+    _, cfg = resolve(["--preset=tiny", "--env=empty_hallway_reset"])
+    assert (cfg.train.env, cfg.train.env_mode) == ("empty_hallway", "reset")
+    _, cfg = resolve(["--preset=tiny", "--env=cluttered_hallway", "--mode=reset"])
+    assert (cfg.train.env, cfg.train.env_mode) == ("cluttered_hallway", "reset")
+    assert cfg.train.replay_capacity == cfg.train.total_steps + 1  # never more than the run needs

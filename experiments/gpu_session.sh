@@ -6,12 +6,12 @@
 # typeguard) carried along; writes logs and results to $OUT. GPU_COMMIT names the commit.
 set -u
 phase=${1:-bench}
-OUT=${OUT:-/tmp/gcg-out}
+OUT=${OUT:-$PWD/gpu-out}
 mkdir -p "$OUT"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
   --target "$HOME/site" .whl/*.whl >/dev/null 2>&1 || { echo "wheel install failed"; exit 1; }
 export PYTHONPATH="$HOME/site:$PWD"
-export JAX_COMPILATION_CACHE_DIR=/tmp/xla-cache
+export JAX_COMPILATION_CACHE_DIR="$HOME/.cache/gcgjax-xla"
 {
   echo "commit: ${GPU_COMMIT:-unknown}"; date -u
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader

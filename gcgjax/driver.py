@@ -55,16 +55,19 @@ class Runner:
     def init(self):
         return self._init()
 
-    def chunk(self, carry, num_steps: int):
-        """Compile (once per length, ahead of time) and run ``num_steps`` steps of every seed."""
+    def compiled(self, carry, num_steps: int):
+        """The chunk function for ``num_steps`` steps of every seed, compiled ahead of time once
+        per length (so the driver times running, not compiling)."""
         if num_steps not in self._chunks:
             fn = jax.jit(jax.vmap(lambda c: self.trainer.run_chunk(c, num_steps)),
                          in_shardings=self.sharding, out_shardings=self.sharding,
                          donate_argnums=0)
-            t0 = time.perf_counter()
             self._chunks[num_steps] = fn.lower(carry).compile()
-            self.compile_s = time.perf_counter() - t0
-        return self._chunks[num_steps](carry)
+        return self._chunks[num_steps]
+
+    def chunk(self, carry, num_steps: int):
+        """Run ``num_steps`` steps of every seed: (carry, StepLog of [seeds, num_steps])."""
+        return self.compiled(carry, num_steps)(carry)
 
 
 def run(cfg, out: Path, flags) -> int:
@@ -105,10 +108,11 @@ def run(cfg, out: Path, flags) -> int:
     try:
         while step < t.total_steps:
             n = min(t.chunk_steps, t.total_steps - step)
+            chunk = runner.compiled(carry, n)
             t0 = time.perf_counter()
-            new_carry, logs = runner.chunk(carry, n)
+            new_carry, logs = chunk(carry)
             logs = sharding.gather(logs)
-            dt = time.perf_counter() - t0 - (runner.__dict__.pop("compile_s", 0.0))
+            dt = time.perf_counter() - t0
             if not (np.isfinite(logs.loss).all() and np.isfinite(logs.grad_norm).all()):
                 bad = int(np.argmax(~np.isfinite(logs.loss).all(axis=0)))
                 say(f"error: non-finite loss at env step {step + bad + 1}; stopping. The last good "

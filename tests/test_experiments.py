@@ -1,0 +1,78 @@
+"""The sweep driver (cells, skip, resume, errors) and the figure scripts, on made-up run dirs."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from experiments import plot, sweep
+from gcgjax.logs import COLUMNS
+
+
+def _fake_run(run, seeds_values, total=None):
+    """A run dir whose seed s has eval_distance_m = seeds_values[s] (one row per value)."""
+    for s, values in enumerate(seeds_values):
+        d = run / f"seed_{s}"
+        d.mkdir(parents=True)
+        with open(d / "progress.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, COLUMNS)
+            w.writeheader()
+            for i, v in enumerate(values):
+                w.writerow({k: "" for k in COLUMNS} | dict(step=500 * (i + 1),
+                           hours=500 * (i + 1) * 0.25 / 3600,
+                           eval_distance_m="" if v is None else v))
+    if total is not None:
+        (run / "config.json").write_text(json.dumps({"config": {"train": {"total_steps": total}}}))
+
+
+def test_sweep_runs_each_cell_skips_finished_resumes_interrupted(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(sweep, "train_main", lambda args: calls.append(args) or 0)
+    out = tmp_path / "grid"
+    _fake_run(out / "F1", [[1.0]], total=1000)
+    (out / "F1" / "checkpoints" / "1000").mkdir(parents=True)  # finished
+    _fake_run(out / "G1", [[1.0]], total=1000)  # started, interrupted
+    assert sweep.main(["--cells", "F1", "G1", "A0", "--out", str(out), "--", "--seeds=3"]) == 0
+    assert calls == [["--resume", f"--out={out / 'G1'}"],
+                     ["--variant=A0", f"--out={out / 'A0'}", "--seeds=3"]]
+
+
+def test_sweep_rejects_unknown_cells_and_stops_on_failure(tmp_path, monkeypatch):
+    assert sweep.main(["--cells", "Z9", "--out", str(tmp_path)]) == 2
+    monkeypatch.setattr(sweep, "train_main", lambda args: 3)
+    assert sweep.main(["--cells", "A0", "B0", "--out", str(tmp_path)]) == 3
+
+
+def test_default_sweep_is_the_28_cell_grid(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(sweep, "train_main", lambda args: calls.append(args[0]) or 0)
+    assert sweep.main(["--out", str(tmp_path)]) == 0
+    assert calls == [f"--variant={r}{c}" for r in "ABCDEFG" for c in "0123"]
+
+
+def test_seed_curves_carry_forward_average_and_stack(tmp_path):
+    _fake_run(tmp_path / "r", [[2.0, None, 4.0, 6.0], [0.0, 2.0, None, 2.0]])
+    hours, v = plot.seed_curves(tmp_path / "r", "eval_distance_m", window=2)
+    np.testing.assert_allclose(hours, np.arange(1, 5) * 500 * 0.25 / 3600)
+    # seed 0 filled [2, 2, 4, 6] -> trailing mean of 2 -> [2, 2, 3, 5]; seed 1 [0, 2, 2, 2] -> [0, 1, 2, 2]
+    np.testing.assert_allclose(v, [[2, 2, 3, 5], [0, 1, 2, 2]])
+
+
+def test_curves_and_grid_figures_are_written(tmp_path):
+    _fake_run(tmp_path / "a", [[1, 2, 3], [3, 4, 5]])
+    out = tmp_path / "c.png"
+    assert plot.main(["curves", str(tmp_path / "a"), "--out", str(out), "--csv",
+                      str(tmp_path / "c.csv"), "--window", "1"]) == 0
+    assert out.stat().st_size > 1000
+    rows = list(csv.DictReader(open(tmp_path / "c.csv")))
+    assert [float(r["mean"]) for r in rows] == [2.0, 3.0, 4.0]
+    _fake_run(tmp_path / "grid" / "F1", [[100, 300, 600]])
+    assert plot.main(["grid", str(tmp_path / "grid"), "--out", str(tmp_path / "g.png"),
+                      "--window", "1"]) == 0
+    assert (tmp_path / "g.png").stat().st_size > 1000
+
+
+def test_plot_without_runs_fails_clearly(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="no progress.csv"):
+        plot.seed_curves(tmp_path / "empty", "eval_distance_m", 3)

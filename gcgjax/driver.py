@@ -125,6 +125,10 @@ def run(cfg, out: Path, flags) -> int:
                 extra = dict(epsilon=float(schedule(cfg.explore.epsilon, step)),
                              sigma=float(schedule(cfg.explore.gaussian_sigma, step)))
                 log.write(step, logs, extra, time.perf_counter() - wall0, sps)
+                stuck = [s for s, c in zip(seeds, logs.crash.all(axis=1)) if c]
+                if stuck and n > 1:  # a car that crashes on every step learns nothing new
+                    say(f"gcgjax: warning: the training car of seed(s) {stuck} crashed on every "
+                        f"step of the chunk ending at step {step}", file=sys.stderr)
                 if bar is not None:
                     bar.update(n)
                     ev = np.nanmean(log.last_eval) if not np.isnan(log.last_eval).all() else float("nan")

@@ -78,7 +78,8 @@ def bench_camera(env, batch, steps, repeats):
     def run(poses):
         def body(acc, t):  # shift the poses each iteration so nothing is loop-invariant
             f = jax.vmap(env.render)(poses + jnp.array([0.01, 0.0, 0.001]) * t)
-            return acc + f[:, 0, 0].astype(jnp.int32), ()
+            # Every pixel feeds the carry: reading one pixel would let XLA skip all the others.
+            return acc + f.astype(jnp.int32).sum(axis=(1, 2)), ()
         return jax.lax.scan(body, jnp.zeros(batch, jnp.int32), jnp.arange(steps, dtype=jnp.float32))[0]
 
     dt = timed(run, poses, repeats=repeats)

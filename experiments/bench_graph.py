@@ -125,10 +125,12 @@ def main() -> None:
             return update_v(states, batch, keys)[0]
 
         def plan_scan(params, obs, keys):
-            def body(k, _):
+            def body(k, i):
                 k2 = jax.vmap(lambda x: jax.random.split(x)[0])(k)
-                return k2, plan_v(params, obs, k2).value
-            return jax.lax.scan(body, keys, None, length=a.scan)[1]
+                # A new observation each call, as in training: a fixed one would let XLA hoist
+                # the encoder out of the loop.
+                return k2, plan_v(params, obs + i.astype(jnp.uint8), k2).value
+            return jax.lax.scan(body, keys, jnp.arange(a.scan))[1]
 
         def update_scan(states, batch, keys):
             def body(st, i):

@@ -81,7 +81,8 @@ class ProgressLog:
             tot["crashes"] += int(lg["crash"].sum())
             tot["eval_episodes"] += int(lg["eval_done"].sum())
             tot["reward"] += float(lg["reward"].sum())
-            done, edone, upd = lg["done"].astype(bool), lg["eval_done"].astype(bool), lg["updated"]
+            done, edone = lg["done"].astype(bool), lg["eval_done"].astype(bool)
+            upd = lg["updated"].astype(bool)
             row = dict(
                 step=step, hours=step * self.dt / 3600.0,
                 episodes=int(tot["episodes"]), crashes=int(tot["crashes"]),
@@ -91,8 +92,8 @@ class ProgressLog:
                 eval_steps=_mean_where(lg["eval_ep_steps"], edone),
                 eval_distance_m=_mean_where(lg["eval_ep_distance"], edone),
                 reward=float(tot["reward"]),
-                loss=_mean_where(lg["loss"], upd.astype(bool)),
-                grad_norm=_mean_where(lg["grad_norm"], upd.astype(bool)),
+                loss=_mean_where(lg["loss"], upd),
+                grad_norm=_mean_where(lg["grad_norm"], upd),
                 wall_s=wall_s, steps_per_s=steps_per_s, **extra)
             if not np.isnan(row["eval_distance_m"]):
                 self.last_eval[i] = row["eval_distance_m"]

@@ -10,7 +10,6 @@ no exploration (SPEC §7): one eval step per training step, so evaluation never 
 """
 from __future__ import annotations
 
-from functools import cached_property
 from typing import NamedTuple
 
 import jax
@@ -72,10 +71,7 @@ class Trainer:
             capacity=t.replay_capacity,
             frame_shape=(h, w), action_dim=cfg.model.action_dim, frame_stack=f,
             horizon=cfg.horizon, label_horizon=cfg.label_steps)
-
-    @cached_property
-    def learns(self) -> bool:
-        return self.cfg.policy == "planner"
+        self.learns = cfg.policy == "planner"  # the `random` baseline has no learner
 
     def init(self, key: jax.Array) -> Carry:
         """A fresh seed from its own key."""

@@ -53,12 +53,9 @@ def plan(cfg: Config, graph, params, obs: jax.Array, key: jax.Array,
 
     graph: anything with ``encode(params, obs)`` and ``predict(params, z, actions[B,K,H,A])``.
     prev_plan: f32[B, H, A] or None (CEM warm start; ignored by random shooting).
-    ``cfg.policy == "random"`` is read here: uniform random sequences, J = 0, no graph call.
     """
     p = cfg.planner
     b = obs.shape[0]
-    if cfg.policy == "random":  # the `random` baseline: no graph evaluated
-        return random_plan(cfg, b, key)
     seq_shape = (cfg.horizon, cfg.model.action_dim)
     z = graph.encode(params, obs)
 

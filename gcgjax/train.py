@@ -143,7 +143,6 @@ def prepare_out(flags) -> Path:
         raise UsageError(f"--out {out}: exists and is not a directory")
     if not flags.resume and (out / "config.json").exists():
         raise UsageError(f"--out {out}: holds a run already; pass --resume or choose another dir")
-    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
@@ -151,7 +150,6 @@ def prepare_out(flags) -> Path:
         probe.unlink()
     except OSError as e:
         raise UsageError(f"--out {out}: not writable ({e.strerror or e})") from None
-    flags._created_out = created
     return out
 
 

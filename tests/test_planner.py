@@ -127,6 +127,6 @@ def test_plan_real_graph_and_vmapped_seeds_equal_one_by_one():
 
 def test_random_policy():
     cfg = Config(horizon=3, policy="random")
-    r = P.plan(cfg, None, None, jnp.zeros((2, 36, 64, 4), jnp.uint8), jax.random.key(0))
+    r = P.random_plan(cfg, 2, jax.random.key(0))
     assert r.sequence.shape == (2, 3, 1) and np.all(np.abs(r.action) <= 1)
     assert float(jnp.std(r.sequence)) > 0.2

@@ -59,7 +59,7 @@ def measure(cfg, seeds: int, chunk: int, repeats: int, trace: str | None = None,
     ts = []
     for i in range(repeats):
         if trace and i == repeats - 1:
-            jax.profiler.start_trace(trace)
+            jax.profiler.start_trace(trace, create_perfetto_trace=True)
         t0 = time.perf_counter()
         carry, logs = compiled(carry)
         jax.block_until_ready((carry, logs))

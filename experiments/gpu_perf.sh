@@ -30,14 +30,18 @@ bench() {  # bench TAG TIMEOUT [XLA_FLAGS] -- args...
   XLA_FLAGS="$flags" timeout "$to" python3 -m experiments.bench_step --tag "$tag" "$@" 2>&1 \
     | grep -v -i warp | tee -a "$OUT/bench.txt"
 }
-if [ "$phase" = probe ]; then
-  timeout 130 python3 -m experiments.check_fused --seeds 3 --repeats 10 \
-    --settings 32:4 32:2 64:8 16:2 64:4 128:8 2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
-  bench lstmk-3 120 "" -- --seeds 3 --updates 4 0 --planner-kernel xla --lstm-kernel pallas
-  bench xla-3 70 "" -- --seeds 3 --planner-kernel xla --lstm-kernel xla
-  bench both-3 70 "" -- --seeds 3 --planner-kernel pallas --lstm-kernel pallas
-  bench lstmk-cb-3 70 "$CB" -- --seeds 3 --planner-kernel xla --lstm-kernel pallas
-  bench lstmk-1-8 100 "" -- --seeds 1 8 --planner-kernel xla --lstm-kernel pallas
+if [ "$phase" = probe ]; then  # one call: where the step's time goes, and what each idea buys
+  bench xla-3 80 "" -- --seeds 3 --updates 4 0 --repeats 3 --planner-kernel xla --lstm-kernel xla
+  timeout 70 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_xla3.txt" 2>&1 \
+    | grep -v -i warp
+  bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel pallas
+  bench cb-3 70 "$CB" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel xla
+  timeout 90 python3 -m experiments.check_fused --seeds 3 --repeats 10 \
+    --settings 32:4 16:2 64:4 128:8 2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
+  bench xla-seeds 110 "" -- --seeds 1 8 32 --repeats 3 --planner-kernel xla --lstm-kernel xla
+  if [ -d .base ]; then
+    (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3)
+  fi
 fi
 if [ "$phase" = train ]; then  # the paper's run through the CLI: 3 seeds, 8e5 steps, K=4096, eval car
   minutes=${2:-8.5}

@@ -163,19 +163,25 @@ class Trainer:
     def step(self, c: Carry) -> tuple[Carry, StepLog]:
         """One step of Alg. 1 for one seed (all its training cars)."""
         key, k_act, k_learn = jax.random.split(c.key, 3)
-        action, eval_action, plans = self.act(c, k_act)
-        car = jax.vmap(self.env.step)(c.car, action)
-        eval_car = self.eval_env.step(c.eval_car, eval_action)
-        replay = self.replay.add_cars(c.replay, c.car.frame, c.car.first, action, car.reward,
-                                      car.crash, car.done)
+        # Named scopes label each kernel's part of the step in a profile (experiments.profile_step).
+        with jax.named_scope("plan"):
+            action, eval_action, plans = self.act(c, k_act)
+        with jax.named_scope("env"):
+            car = jax.vmap(self.env.step)(c.car, action)
+            eval_car = self.eval_env.step(c.eval_car, eval_action)
+        with jax.named_scope("replay"):
+            replay = self.replay.add_cars(c.replay, c.car.frame, c.car.first, action, car.reward,
+                                          car.crash, car.done)
         train, updated = c.train, jnp.zeros((), bool)
         metrics = {k: jnp.zeros((), jnp.float32) for k in _LEARN_METRICS}
         if self.learns:  # static: the `random` baseline has no update graph at all
-            train, updated, metrics = self.learn(c, replay, k_learn)
+            with jax.named_scope("learn"):
+                train, updated, metrics = self.learn(c, replay, k_learn)
         # The eval car's next episode starts with the params of now; until then they stay fixed.
         ended = jnp.asarray(eval_car.done, bool)
-        eval_params = jax.tree.map(lambda new, old: jnp.where(ended, new, old), train.params,
-                                   c.eval_params)
+        with jax.named_scope("eval_params"):
+            eval_params = jax.tree.map(lambda new, old: jnp.where(ended, new, old), train.params,
+                                       c.eval_params)
         log = StepLog(car.reward, car.crash, car.done, car.ep_steps, car.ep_distance,
                       eval_car.done, eval_car.ep_steps, eval_car.ep_distance, updated, **metrics)
         return Carry(train, eval_params, car, eval_car, plans, replay, key, c.step + 1), log

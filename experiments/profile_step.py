@@ -1,0 +1,148 @@
+"""Where one training step's device time goes: a jax.profiler trace of one timed chunk, summed
+by the part of Alg. 1 each kernel belongs to (plan / env / replay / learn / other).
+
+    python -m experiments.profile_step --seeds 3 --out prof.txt        # on a GPU
+    python -m experiments.profile_step --preset tiny --seeds 1 --chunk 5  # on CPU, a smoke run
+
+Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
+text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
+of ``Trainer.step`` (``plan``, ``env``, ``replay``, ``learn``). Prints, per env step: device busy
+time by part, the number of kernels, the wall time, and the top instructions. A benchmark aid,
+not a test.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import glob
+import gzip
+import json
+import os
+import re
+import tempfile
+import time
+
+import jax
+
+from experiments.bench_step import build, sized
+from gcgjax import presets, variants
+
+PARTS = ("plan", "env", "replay", "learn", "eval_params")
+_INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?op_name=\"([^\"]*)\"")
+
+
+def scope_map(hlo_text: str) -> dict[str, str]:
+    """HLO instruction name -> its op_name metadata (fusions: their root's), from compiled text."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _INSTR.match(line)
+        if m:
+            out.setdefault(m.group(1), m.group(2))
+    return out
+
+
+def part_of(op_name: str) -> str:
+    """The Alg. 1 part a scope path names (first match in PARTS order of appearance)."""
+    best, pos = "other", len(op_name) + 1
+    for p in PARTS:
+        i = op_name.find(f"/{p}/")
+        if i == -1 and op_name.endswith(f"/{p}"):
+            i = len(op_name) - len(p) - 1
+        if 0 <= i < pos:
+            best, pos = p, i
+    return best
+
+
+def device_events(trace: dict) -> list[dict]:
+    """Kernel events: 'X' events on a GPU process if the trace has one, else XLA ops on the host."""
+    ev = trace["traceEvents"]
+    names = {e["pid"]: e["args"]["name"] for e in ev
+             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    gpu = {pid for pid, n in names.items() if "GPU" in n or "gpu" in n}
+    xs = [e for e in ev if e.get("ph") == "X" and "hlo_op" in e.get("args", {})]
+    if gpu:
+        xs = [e for e in xs if e["pid"] in gpu]
+    return xs
+
+
+def busy_us(events: list[dict]) -> float:
+    """Union of the events' [ts, ts + dur) intervals, in µs (overlapping streams count once)."""
+    spans = sorted((e["ts"], e["ts"] + e["dur"]) for e in events)
+    total, end = 0.0, -1e30
+    for s, t in spans:
+        if t <= end:
+            continue
+        total += t - max(s, end)
+        end = t
+    return total
+
+
+def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
+              top: int = 25) -> str:
+    xs = device_events(trace)
+    by_part, by_op, count = collections.Counter(), collections.Counter(), collections.Counter()
+    for e in xs:
+        op = e["args"]["hlo_op"]
+        part = part_of(scopes.get(op, ""))
+        by_part[part] += e["dur"]
+        by_op[(part, op)] += e["dur"]
+        count[part] += 1
+    span = (max(e["ts"] + e["dur"] for e in xs) - min(e["ts"] for e in xs)) if xs else 0.0
+    busy = busy_us(xs)
+    lines = [f"per env step ({steps} steps traced): wall {1e6 * wall_s / steps:.1f} µs, device "
+             f"span {span / steps:.1f} µs, device busy {busy / steps:.1f} µs "
+             f"({100 * busy / max(span, 1e-9):.0f}% of span), {len(xs) / steps:.0f} kernels",
+             f"{'part':<12} {'µs/step':>9} {'share':>6} {'kernels/step':>13}"]
+    tot = sum(by_part.values()) or 1.0
+    for p, d in by_part.most_common():
+        lines.append(f"{p:<12} {d / steps:>9.1f} {100 * d / tot:>5.1f}% {count[p] / steps:>13.1f}")
+    lines.append(f"top {top} instructions (µs/step, part, name, scope):")
+    for (p, op), d in by_op.most_common(top):
+        lines.append(f"  {d / steps:>8.1f}  {p:<11} {op:<40} {scopes.get(op, '')[-90:]}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--variant", default="collision_nobootstrap")
+    ap.add_argument("--preset", default="full")
+    ap.add_argument("--env", default="cluttered_hallway")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--chunk", type=int, default=20)
+    ap.add_argument("--planner-kernel", default=None, choices=[None, "pallas", "xla"])
+    ap.add_argument("--lstm-kernel", default=None, choices=[None, "pallas", "xla"])
+    ap.add_argument("--out", default=None, help="also write the summary to this file")
+    a = ap.parse_args(argv)
+    cfg = presets.apply(a.preset, variants.get(a.variant))
+    for name in ("planner_kernel", "lstm_kernel"):
+        if getattr(a, name):
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(
+                cfg.model, **{name: getattr(a, name)}))
+    cfg = sized(cfg, a.env, a.chunk)
+    compiled, carry, _ = build(cfg, a.seeds, a.chunk)
+    carry, logs = compiled(carry)
+    jax.block_until_ready(logs)
+    with tempfile.TemporaryDirectory() as d:
+        jax.profiler.start_trace(d, create_perfetto_trace=True)
+        t0 = time.perf_counter()
+        carry, logs = compiled(carry)
+        jax.block_until_ready((carry, logs))
+        wall = time.perf_counter() - t0
+        jax.profiler.stop_trace()
+        path = glob.glob(os.path.join(d, "**", "perfetto_trace.json.gz"), recursive=True)[0]
+        with gzip.open(path) as f:
+            trace = json.load(f)
+    head = (f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}, variant {a.variant}, "
+            f"preset {a.preset}, seeds {a.seeds}, chunk {a.chunk}, planner_kernel "
+            f"{cfg.model.planner_kernel}, lstm_kernel {cfg.model.lstm_kernel}")
+    text = head + "\n" + summarize(trace, scope_map(compiled.as_text()), a.chunk, wall)
+    print(text, flush=True)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -88,6 +88,7 @@ def main(argv=None) -> None:
     p.add_argument("--lstm-inputs", default=None, choices=[None, "precompute", "per_step"])
     p.add_argument("--planner-kernel", default=None, choices=[None, "auto", "pallas", "xla"])
     p.add_argument("--lstm-kernel", default=None, choices=[None, "auto", "pallas", "xla"])
+    p.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])
     p.add_argument("--chunk", type=int, default=100)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--trace", default=None, help="write a profiler trace of one chunk here")
@@ -97,7 +98,7 @@ def main(argv=None) -> None:
     model = base.model
     if a.lstm_inputs:
         model = dataclasses.replace(model, lstm_inputs=a.lstm_inputs)
-    for name in ("planner_kernel", "lstm_kernel"):
+    for name in ("planner_kernel", "lstm_kernel", "planner_dtype"):
         if getattr(a, name):
             model = dataclasses.replace(model, **{name: getattr(a, name)})
     base = sized(dataclasses.replace(base, model=model), a.env, a.chunk)
@@ -121,7 +122,8 @@ def main(argv=None) -> None:
                 r.update(tag=a.tag, device=dev.device_kind, variant=a.variant,
                          lstm_inputs=cfg.model.lstm_inputs,
                          planner_kernel=getattr(cfg.model, "planner_kernel", "xla"),
-                         lstm_kernel=getattr(cfg.model, "lstm_kernel", "xla"))
+                         lstm_kernel=getattr(cfg.model, "lstm_kernel", "xla"),
+                         planner_dtype=getattr(cfg.model, "planner_dtype", "float32"))
                 print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {r['step_ms']:>9.3f} "
                       f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "
                       f"{r['compile_s']:>10.1f}", flush=True)

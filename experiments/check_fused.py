@@ -1,4 +1,4 @@
-"""The fused planner kernel against the array-op graph on this machine: agreement and speed.
+"""The fused planner kernel and bf16 planning against the f32 array-op graph: agreement and speed.
 
     python -m experiments.check_fused [--seeds 3] [--samples 4096] [--obs 64]
 
@@ -41,6 +41,21 @@ def _ranks(x):
     return np.argsort(np.argsort(x, axis=-1), axis=-1).astype(np.float64)
 
 
+CANDIDATES = {  # name: (planner_kernel, planner_dtype); "xla" is the reference
+    "xla": ("xla", "float32"), "pallas": ("pallas", "float32"),
+    "xla_bf16": ("xla", "bfloat16"), "pallas_bf16": ("pallas", "bfloat16")}
+
+
+def agreement(j: np.ndarray, j_ref: np.ndarray) -> tuple[float, float, float]:
+    """(fraction with the same best sequence, min and mean Spearman rank correlation of J over
+    the K sequences) between two J arrays f32[obs, K]."""
+    same = float(np.mean(np.argmax(j, -1) == np.argmax(j_ref, -1)))
+    r, q = _ranks(j), _ranks(j_ref)
+    r, q = r - r.mean(-1, keepdims=True), q - q.mean(-1, keepdims=True)
+    rho = (r * q).sum(-1) / np.sqrt((r ** 2).sum(-1) * (q ** 2).sum(-1))
+    return same, float(rho.min()), float(rho.mean())
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--variant", default="collision_nobootstrap")
@@ -48,14 +63,17 @@ def main(argv=None) -> None:
     p.add_argument("--obs", type=int, default=64)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--candidates", nargs="*", default=list(CANDIDATES),
+                   help=f"what to compare with xla (f32 array ops): {', '.join(CANDIDATES)}")
     p.add_argument("--settings", nargs="*", default=[],
                    help="planner kernel launch shapes BLOCK:WARPS to time, e.g. 128:4 256:8")
     a = p.parse_args(argv)
     base = variants.get(a.variant)
-    cfgs = {k: dataclasses.replace(base, model=dataclasses.replace(base.model, planner_kernel=k),
-                                   planner=dataclasses.replace(base.planner,
-                                                               num_samples=a.samples))
-            for k in ("pallas", "xla")}
+    names = ["xla"] + [n for n in a.candidates if n != "xla"]
+    cfgs = {n: dataclasses.replace(
+        base, model=dataclasses.replace(base.model, planner_kernel=CANDIDATES[n][0],
+                                        planner_dtype=CANDIDATES[n][1]),
+        planner=dataclasses.replace(base.planner, num_samples=a.samples)) for n in names}
     g = {k: Graph(c) for k, c in cfgs.items()}
     params = g["xla"].init(jax.random.key(0))
     leaves, tree = jax.tree.flatten(params)
@@ -68,15 +86,14 @@ def main(argv=None) -> None:
                               minval=-1, maxval=1)
     out = {k: np.asarray(jax.jit(g[k].rollout)(params, z, acts)) for k in g}
     j = {k: np.asarray(objective(base, jnp.asarray(o))) for k, o in out.items()}
-    same = np.mean(np.argmax(j["pallas"], -1) == np.argmax(j["xla"], -1))
-    rp, rx = _ranks(j["pallas"]), _ranks(j["xla"])
-    rp, rx = rp - rp.mean(-1, keepdims=True), rx - rx.mean(-1, keepdims=True)
-    rho = (rp * rx).sum(-1) / np.sqrt((rp ** 2).sum(-1) * (rx ** 2).sum(-1))
-    print(f"device {jax.devices()[0].device_kind}: K={a.samples} H={base.horizon}, {a.obs} obs; "
-          f"uses kernel: {g['pallas'].uses_kernel(a.samples)}")
-    print(f"max |out_pallas - out_xla| = {np.abs(out['pallas'] - out['xla']).max():.3e} "
-          f"(max |out| {np.abs(out['xla']).max():.3f}); same best sequence: {100 * same:.1f}%; "
-          f"J rank correlation min {rho.min():.6f} mean {rho.mean():.6f}")
+    print(f"device {jax.devices()[0].device_kind}: K={a.samples} H={base.horizon}, {a.obs} obs "
+          f"along a driven path; each candidate against xla (f32 array ops)")
+    for k in names[1:]:
+        same, rmin, rmean = agreement(j[k], j["xla"])
+        print(f"{k:<12} uses kernel {g[k].uses_kernel(a.samples)!s:<5} max |out - out_xla| = "
+              f"{np.abs(out[k] - out['xla']).max():.3e} (max |out| {np.abs(out['xla']).max():.3f});"
+              f" same best sequence {100 * same:.1f}%; J rank correlation min {rmin:.6f} mean "
+              f"{rmean:.6f}", flush=True)
 
     ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (a.seeds,) + x.shape), params)
     o2 = jnp.broadcast_to(obs[:2], (a.seeds,) + obs[:2].shape)
@@ -97,11 +114,12 @@ def main(argv=None) -> None:
               f"{timed(cfg, g[k]):.3f} ms", flush=True)
     for s_ in a.settings:
         fused.BLOCK, fused.WARPS = map(int, s_.split(":"))
-        try:
-            print(f"plan (pallas BLOCK={fused.BLOCK} WARPS={fused.WARPS}): "
-                  f"{timed(cfgs['pallas'], Graph(cfgs['pallas'])):.3f} ms", flush=True)
-        except Exception as e:  # noqa: BLE001 - a launch shape the compiler refuses
-            print(f"plan (pallas {s_}): failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
+        for k in [n for n in names if CANDIDATES[n][0] == "pallas"]:
+            try:
+                print(f"plan ({k} BLOCK={fused.BLOCK} WARPS={fused.WARPS}): "
+                      f"{timed(cfgs[k], Graph(cfgs[k])):.3f} ms", flush=True)
+            except Exception as e:  # noqa: BLE001 - a launch shape the compiler refuses
+                print(f"plan ({k} {s_}): failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
 
 
 if __name__ == "__main__":

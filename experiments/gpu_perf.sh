@@ -36,9 +36,10 @@ if [ "$phase" = probe ]; then  # one call: where the step's time goes, and what 
     | grep -v -i warp
   bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel pallas
   bench cb-3 70 "$CB" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel xla
-  timeout 90 python3 -m experiments.check_fused --seeds 3 --repeats 10 \
-    --settings 32:4 16:2 64:4 128:8 2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
-  bench xla-seeds 110 "" -- --seeds 1 8 32 --repeats 3 --planner-kernel xla --lstm-kernel xla
+  timeout 110 python3 -m experiments.check_fused --seeds 3 --repeats 10 \
+    --settings 16:2 64:4 2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
+  bench pbf-3 70 "" -- --seeds 3 --repeats 3 --planner-kernel pallas --planner-dtype bfloat16 \
+    --lstm-kernel pallas
   if [ -d .base ]; then
     (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3)
   fi

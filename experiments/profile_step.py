@@ -113,10 +113,11 @@ def main(argv=None) -> None:
     ap.add_argument("--chunk", type=int, default=20)
     ap.add_argument("--planner-kernel", default=None, choices=[None, "pallas", "xla"])
     ap.add_argument("--lstm-kernel", default=None, choices=[None, "pallas", "xla"])
+    ap.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])
     ap.add_argument("--out", default=None, help="also write the summary to this file")
     a = ap.parse_args(argv)
     cfg = presets.apply(a.preset, variants.get(a.variant))
-    for name in ("planner_kernel", "lstm_kernel"):
+    for name in ("planner_kernel", "lstm_kernel", "planner_dtype"):
         if getattr(a, name):
             cfg = dataclasses.replace(cfg, model=dataclasses.replace(
                 cfg.model, **{name: getattr(a, name)}))
@@ -136,7 +137,8 @@ def main(argv=None) -> None:
             trace = json.load(f)
     head = (f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}, variant {a.variant}, "
             f"preset {a.preset}, seeds {a.seeds}, chunk {a.chunk}, planner_kernel "
-            f"{cfg.model.planner_kernel}, lstm_kernel {cfg.model.lstm_kernel}")
+            f"{cfg.model.planner_kernel}, lstm_kernel {cfg.model.lstm_kernel}, planner_dtype "
+            f"{cfg.model.planner_dtype}")
     text = head + "\n" + summarize(trace, scope_map(compiled.as_text()), a.chunk, wall)
     print(text, flush=True)
     if a.out:

@@ -65,6 +65,12 @@ class ModelConfig:
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),
     "auto" = pallas on a GPU. Same function, rounding aside. Default xla until the kernel is
     measured on a GPU (it is tested on CPU in interpret mode only)."""
+    planner_dtype: Literal["float32", "bfloat16"] = "float32"
+    """The planner's rollout arithmetic: "bfloat16" = the graph's weights and activations in bf16
+    for the K x H rollout (array ops: every intermediate bf16, half the memory traffic; the fused
+    kernel: bf16 products with f32 accumulation and f32 gate arithmetic), outputs back in f32;
+    "float32" = as the updates. Training is always f32. A speed knob whose agreement with f32 is
+    measured (``experiments/check_fused.py``: same first action, J's rank correlation)."""
     matmul_precision: Literal["default", "high", "highest"] = "high"
     """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
     no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores
@@ -323,6 +329,8 @@ def _check(c: Config) -> None:
     for name in ("planner_kernel", "lstm_kernel"):
         if getattr(m, name) not in ("auto", "pallas", "xla"):
             _fail(f"model.{name}", f"must be auto|pallas|xla, got {getattr(m, name)!r}")
+    if m.planner_dtype not in ("float32", "bfloat16"):
+        _fail("model.planner_dtype", f"must be float32|bfloat16, got {m.planner_dtype!r}")
     if m.lstm_squash not in ("tanh", "none"):
         _fail("model.lstm_squash", f"must be 'tanh' or 'none', got {m.lstm_squash!r}")
     if m.matmul_precision not in ("default", "high", "highest"):

@@ -43,13 +43,16 @@ def supported(cfg: Config, num_sequences: int) -> bool:
 
 def _kernel(z_ref, a_ref, w1_ref, b1_ref, w2_ref, b2_ref, wg_ref, ug_ref, al_ref, be1_ref,
             be2_ref, bias_ref, hw1_ref, hb1_ref, hw2_ref, hb2_ref, *rest, horizon, units,
-            value, squash, forget_bias, tf32):
+            value, squash, forget_bias, tf32, bf16):
     if value:
         vw1_ref, vb1_ref, vw2_ref, vb2_ref, y_ref, v_ref = rest
     else:
         y_ref, = rest
-    dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32,
-                            precision=None if tf32 else jax.lax.Precision.HIGHEST)
+    mm = functools.partial(jnp.dot, preferred_element_type=jnp.float32,
+                           precision=None if tf32 else jax.lax.Precision.HIGHEST)
+    # bf16: the weights arrive in bf16; the left operand is rounded to match, products
+    # accumulate in f32 and everything elementwise stays f32.
+    dot = (lambda x, w: mm(x.astype(jnp.bfloat16), w)) if bf16 else mm
     nblk = a_ref.shape[-1]
     c = jnp.broadcast_to(z_ref[0, :units][None, :], (nblk, units))
     h = jnp.broadcast_to(z_ref[0, units:][None, :], (nblk, units))
@@ -103,12 +106,16 @@ def _kernel_weights(cfg: Config, p: dict) -> list[jax.Array]:
     return ws
 
 
+_MATMUL_WEIGHTS = (2, 4, 5, 10)  # indices in _kernel_weights of the right operands of products
+
+
 def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *,
-                  squash: bool = False, forget_bias: float = 1.0,
+                  squash: bool = False, forget_bias: float = 1.0, bf16: bool = False,
                   interpret: bool | None = None) -> tuple[jax.Array, jax.Array | None]:
     """Raw per-step head outputs of the graph for K sequences per observation, fused.
 
     z: f32[B, 2u]; actions: f32[B, K, H, 1] -> (y f32[B, K, H], v f32[B, K, H] or None).
+    bf16: products in bf16 with f32 accumulation (``model.planner_dtype``).
     """
     from jax.experimental import pallas as pl
 
@@ -123,6 +130,9 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     weights = _kernel_weights(cfg, params)
+    if bf16:
+        mats = _MATMUL_WEIGHTS + ((14,) if value else ())
+        weights = [w.astype(jnp.bfloat16) if i in mats else w for i, w in enumerate(weights)]
     acts = jnp.swapaxes(actions[..., 0], 1, 2)               # [B, H, K]: a step's row contiguous
 
     def full(x):
@@ -136,7 +146,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     out_shape = jax.ShapeDtypeStruct((b, steps, k), jnp.float32)
     tf32 = cfg.model.matmul_precision != "highest"
     kernel = functools.partial(_kernel, horizon=steps, units=u, value=value, squash=squash,
-                               forget_bias=forget_bias, tf32=tf32)
+                               forget_bias=forget_bias, tf32=tf32, bf16=bf16)
     extra = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton

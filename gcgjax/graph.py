@@ -412,11 +412,19 @@ class Graph:
         """``predict`` without gradient, for the planner: f32[B, 2u], f32[B, K, H, A] -> f32[B, K, H].
 
         Runs the fused kernel (gcgjax.fused) where ``uses_kernel``, else ``predict``."""
-        if not self.uses_kernel(actions.shape[1]):
-            return self.predict(params, z, actions)
         m = self.cfg.model
+        bf16 = m.planner_dtype == "bfloat16"
+        if not self.uses_kernel(actions.shape[1]):
+            if not bf16:
+                return self.predict(params, z, actions)
+            low = lambda x: x.astype(jnp.bfloat16) if jnp.issubdtype(x.dtype, jnp.floating) else x
+            y, v = self.net.apply(jax.tree.map(low, params), low(z), low(actions),
+                                  method=GCGNet.heads)
+            f32 = lambda x: None if x is None else x.astype(jnp.float32)
+            return combine(self.cfg, f32(y), f32(v))  # D5's cumulative sum in f32
         y, v = fused.rollout_heads(lanes.static(self.cfg), params, z, actions,
-                                   squash=m.lstm_squash == "tanh", forget_bias=FORGET_BIAS)
+                                   squash=m.lstm_squash == "tanh", forget_bias=FORGET_BIAS,
+                                   bf16=bf16)
         return combine(self.cfg, y, v)
 
     def apply(self, params: dict, obs: jax.Array, actions: jax.Array) -> jax.Array:

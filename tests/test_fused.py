@@ -90,3 +90,26 @@ def test_lstm_kernels_forward_and_backward_equal_autodiff_of_the_plain_loop(squa
     np.testing.assert_allclose(v1, v2, rtol=1e-5)
     for a, r in zip(g1, g2):
         np.testing.assert_allclose(a, r, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("kernel", ["xla", "pallas"])
+def test_bf16_planning_stays_close_to_f32_and_keeps_the_ranking(kernel):
+    """model.planner_dtype="bfloat16" (array ops, or the kernel's bf16 products): outputs within
+    bf16 rounding of the f32 rollout, in f32, and J ranks the K sequences almost as f32 does."""
+    from gcgjax.targets import objective
+    f32 = _cfg("collision_nobootstrap", "xla")
+    low = dataclasses.replace(f32, model=dataclasses.replace(
+        f32.model, planner_kernel=kernel, planner_dtype="bfloat16"))
+    params = _params(f32)
+    z = jax.random.normal(jax.random.key(3), (2, 2 * f32.model.lstm_units))
+    acts = jax.random.uniform(jax.random.key(4), (2, 256, f32.horizon, 1), minval=-1, maxval=1)
+    want = np.asarray(jax.jit(Graph(f32).rollout)(params, z, acts))
+    got = jax.jit(Graph(low).rollout)(params, z, acts)
+    assert got.dtype == jnp.float32 and got.shape == want.shape
+    got = np.asarray(got)
+    err = np.abs(got - want).max() / np.abs(want).max()
+    assert 1e-5 < err < 0.05  # it does round (not a silent f32 path), and only by bf16's amount
+    j_lo, j_hi = (np.asarray(objective(f32, jnp.asarray(o))) for o in (got, want))
+    for a, b in zip(j_lo, j_hi):
+        ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+        assert np.corrcoef(ra, rb)[0, 1] > 0.99

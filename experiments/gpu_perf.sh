@@ -4,6 +4,7 @@
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
 #   bash experiments/gpu_perf.sh train [MINUTES] [VARIANT] # the paper's 3-seed run via the CLI
+#                                                         # (TRAIN_FLAGS="..." adds CLI flags)
 #   bash experiments/gpu_perf.sh compare [MINUTES]        # ours and dql, cluttered lifelong, 3 seeds
 # Needs .whl/ (../shared/tools/device-wheels.sh tyro tensorboardX docstring-parser typeguard)
 # carried; optional .base/ = a baseline source tree (git archive of the commit to compare against)
@@ -47,7 +48,7 @@ fi
 if [ "$phase" = train ]; then  # the paper's run through the CLI: 3 seeds, 8e5 steps, K=4096, eval car
   minutes=${2:-8.5}
   variant=${3:-collision_nobootstrap}
-  python3 -m gcgjax.train --variant=$variant --seeds=3 --no-progress \
+  python3 -m gcgjax.train --variant=$variant --seeds=3 --no-progress ${TRAIN_FLAGS:-} \
     --max-minutes="$minutes" --train.checkpoint-every=800000 --out "runs/$variant" 2>&1 \
     | grep -v -i warp | tee "$OUT/train_$variant.txt"
   tar czf "$OUT/runs_$variant.tgz" --exclude=checkpoints --exclude=tb "runs/$variant"

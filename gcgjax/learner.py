@@ -61,15 +61,18 @@ def _leaf_layout(params) -> tuple[np.ndarray, np.ndarray]:
 def clip_per_segment(max_norm: float, segment_ids: np.ndarray) -> optax.GradientTransformation:
     """Clip each segment (parameter tensor) of a flat update to norm <= max_norm on its own,
     as TF's per-variable ``clip_by_norm``: g * max_norm / max(||g||, max_norm)."""
-    n = int(segment_ids.max()) + 1
-    ids = jnp.asarray(segment_ids)
+    # Segments are contiguous and static (ravel order): each norm is a reduction over a static
+    # slice and the scale a concatenation of broadcasts, fused by XLA. Not a segment_sum: on a GPU
+    # that is a scatter-add of every element into ~20 addresses (atomics), in each update.
+    starts = np.flatnonzero(np.r_[True, segment_ids[1:] != segment_ids[:-1]])
+    bounds = list(zip(starts.tolist(), np.r_[starts[1:], len(segment_ids)].tolist()))
 
     def clip(updates, params=None):
         del params
-        norms = jnp.sqrt(jax.ops.segment_sum(jnp.square(updates), ids, num_segments=n,
-                                             indices_are_sorted=True))
+        norms = jnp.sqrt(jnp.stack([jnp.sum(jnp.square(updates[a:b])) for a, b in bounds]))
         scale = max_norm / jnp.maximum(norms, max_norm)
-        return updates * scale[ids]
+        return updates * jnp.concatenate([jnp.broadcast_to(scale[i], (b - a,))
+                                          for i, (a, b) in enumerate(bounds)])
 
     return optax.stateless(clip)
 

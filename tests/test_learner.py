@@ -134,3 +134,24 @@ def test_decay_mask_covers_exactly_the_weight_matrices():
         lambda path, x: jnp.full(x.shape, float(path[-1].key in ("kernel", "W", "U"))), p))[0]
     np.testing.assert_array_equal(mask, flat)
     assert 0 < mask.mean() < 1
+
+
+def test_per_tensor_clip_on_a_real_param_tree_clips_each_leaf_on_its_own():
+    """Every leaf of the graph's params: its clipped gradient equals numpy's per-leaf
+    g * c / max(||g||, c) (some leaves above the clip norm, some below)."""
+    cfg = tiny(optim=OptimConfig(weight_decay=0.0, clip_norm=1.0))
+    p = fake_params(cfg)
+    leaves, tree = jax.tree.flatten(p)
+    ks = jax.random.split(jax.random.key(3), len(leaves))
+    g = jax.tree.unflatten(tree, [jax.random.normal(k, x.shape) * (0.01 if i % 2 else 1.0)
+                                  for i, (x, k) in enumerate(zip(leaves, ks))])
+    flat, unravel = ravel_pytree(p)
+    tx = L.decay_and_clip(cfg, p)
+    out = unravel(tx.update(ravel_pytree(g)[0], tx.init(flat), flat)[0])
+    clipped = 0
+    for got, want in zip(jax.tree.leaves(out), jax.tree.leaves(g)):
+        w = np.asarray(want, np.float64)
+        n = np.sqrt((w ** 2).sum())
+        clipped += n > 1.0
+        np.testing.assert_allclose(np.asarray(got), w / max(n, 1.0), rtol=1e-5, atol=1e-7)
+    assert 0 < clipped < len(leaves)

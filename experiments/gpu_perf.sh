@@ -83,17 +83,17 @@ if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CL
     > runs/train.log 2>&1; echo \$? > runs/train.done" >/dev/null 2>&1 < /dev/null &
   sleep 20; tail -5 runs/train.log
 fi
-if [ "$phase" = one ]; then  # one call of ~10 min: the options timed, a profile of the best, baseline
-  timeout 75 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
+if [ "$phase" = one ]; then  # one call, most important first: options timed, profile, baseline
+  timeout 70 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
-  bench xla-3 120 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
-  bench pk-3 85 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
-  bench pbf-3 85 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
+  bench xla-3 110 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
+  bench pk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
+  bench pbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
     --lstm-kernel pallas --planner-dtype bfloat16
-  bench lstmk-3 85 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
   best=$(best_flags); echo "best: $best" | tee -a "$OUT/bench.txt"
-  timeout 70 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_best.txt" \
+  timeout 65 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_best.txt" \
     $(echo "$best" | sed 's/--model\./--/g') 2>&1 | grep -v -i "import warp\|import mujoco_warp"
+  bench lstmk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
   if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
 fi
 if [ "$phase" = collect ]; then  # call 2 of 2: wait for the CLI run, then baseline and profile

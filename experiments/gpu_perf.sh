@@ -3,6 +3,7 @@
 #   bash experiments/gpu_perf.sh go [MIN]; ... collect   # two calls back to back: options timed,
 #                                                         # then the CLI 3-seed run, baseline, profile
 #   bash experiments/gpu_perf.sh one                      # one call: options, profile, baseline
+#   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
 #   bash experiments/gpu_perf.sh probe|final|short|mini   # the step's speed, kernels, XLA flags
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
@@ -105,6 +106,17 @@ if [ "$phase" = collect ]; then  # call 2 of 2: wait for the CLI run, then basel
   if [ -d .base ]; then (cd .base && bench base-3 70 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   timeout 75 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_best.txt" \
     $(best_flags | sed 's/--model\./--/g') 2>&1 | grep -v -i "import warp\|import mujoco_warp"
+fi
+if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed, MIN minutes each
+  for n in ${3:-1 16 256}; do
+    python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=1 --train.cars=$n \
+      --no-progress --max-minutes="${2:-2}" --train.checkpoint-every=800000 ${TRAIN_FLAGS:-} \
+      --out "runs/cars_$n" 2>&1 | grep -v -i "import warp\|import mujoco_warp" \
+      | tee "$OUT/cars_$n.txt"
+  done
+  python3 -m experiments.plot curves runs/cars_* --out "$OUT/cars.png" --csv "$OUT/cars.csv" \
+    --title "eval distance vs hours of driving, N training cars per learner"
+  tar czf "$OUT/runs_cars.tgz" --exclude=checkpoints --exclude=tb runs/cars_*
 fi
 if [ "$phase" = train ]; then  # the paper's run through the CLI: 3 seeds, 8e5 steps, K=4096, eval car
   minutes=${2:-8.5}

@@ -277,7 +277,10 @@ def run_packed(members: list[Member]) -> int:
         carry = pieces[0] if len(pieces) == 1 else jax.device_put(
             jax.tree.map(lambda *xs: jnp.concatenate(xs), *pieces), runner.sharding)
     first_row = min(t.chunk_steps, t.total_steps - start)
-    first = first_call_steps(first_row) if first_row > 0 else 0
+    # On a CPU the first row runs as short calls so a rate shows within seconds of compiling (a
+    # second compile, of the full chunk, follows). An accelerator runs a whole row in seconds:
+    # one compile only, which a run of a few minutes notices.
+    first = first_row if backend != "cpu" else first_call_steps(first_row) if first_row > 0 else 0
     if first:
         runner.compiled(carry, first)
     say(f"gcgjax: compiled in {duration(time.perf_counter() - t_compile)}"

@@ -66,9 +66,10 @@ class ModelConfig:
     "auto" = pallas on a GPU. Same function, rounding aside. Default xla until the kernel is
     measured on a GPU (it is tested on CPU in interpret mode only)."""
     planner_dtype: Literal["float32", "bfloat16"] = "float32"
-    """The planner's rollout arithmetic: "bfloat16" = the graph's weights and activations in bf16
-    for the K x H rollout (array ops: every intermediate bf16, half the memory traffic; the fused
-    kernel: bf16 products with f32 accumulation and f32 gate arithmetic), outputs back in f32;
+    """The planner's rollout arithmetic: "bfloat16" = the graph's weights and the big K x H
+    intermediates (action branch, W x, hidden states) in bf16, products accumulated in f32, the
+    LSTM's gate arithmetic and state in f32 (array ops: half the memory traffic; the fused kernel:
+    bf16 tensor-core products, everything else on chip in f32), outputs back in f32;
     "float32" = as the updates. Training is always f32. A speed knob whose agreement with f32 is
     measured (``experiments/check_fused.py``: same first action, J's rank correlation)."""
     matmul_precision: Literal["default", "high", "highest"] = "high"

@@ -124,7 +124,11 @@ def _mi_step(c, h, wx, u, alpha, beta1, beta2, bias, precision, squash):
     pre = alpha*(W x)*(U h) + beta1*(U h) + beta2*(W x) + bias; s = tanh(pre) if ``squash`` else
     pre; gates (i, f, g, o) = (sigmoid(s_i), sigmoid(s_f + FORGET_BIAS), tanh(s_g), sigmoid(s_o)).
     """
-    uh = jnp.einsum("...u,ug->...g", h, u, precision=precision)
+    # Products in U's dtype with f32 results, gate arithmetic in f32: the same ops in f32 (training),
+    # and bf16 operands with f32 accumulation and state for bf16 planning (model.planner_dtype).
+    uh = jnp.einsum("...u,ug->...g", h.astype(u.dtype), u, precision=precision,
+                    preferred_element_type=jnp.float32)
+    wx = wx.astype(jnp.float32)
     pre = (alpha * wx + beta1) * uh + (beta2 * wx + bias)
     s = jnp.tanh(pre) if squash else pre
     i, f, g, o = jnp.split(s, 4, axis=-1)
@@ -332,6 +336,7 @@ class GCGNet(nn.Module):
                 c, h = self.lstm(c, h, self.lstm.project(self.action_fc(acts[t])))
                 hs.append(h)
             hs = jnp.stack(hs)                               # [H, B, K, u]
+        hs = hs.astype(actions.dtype)                        # bf16 planning: stored in bf16
         y = jnp.moveaxis(self.head(hs)[..., 0], 0, -1)       # [B, K, H]
         v = None
         if self.cfg.output == "value":

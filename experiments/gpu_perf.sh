@@ -161,11 +161,11 @@ if [ "$phase" = short ]; then  # what fits a few device minutes: kernel check an
   bench both-3 65 "" -- --seeds 3 --repeats 3 --planner-kernel pallas --lstm-kernel pallas
   bench xla-3 65 "" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel xla
 fi
-if [ "$phase" = mini ]; then  # the last few device minutes: the LSTM kernel's effect on the step
-  timeout 40 python3 -m experiments.check_fused --seeds 3 --obs 8 --repeats 10 --settings 16:2 \
-    2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
-  bench lstmk-3 60 "" -- --seeds 3 --repeats 2 --chunk 50 --planner-kernel xla --lstm-kernel pallas
-  bench xla-3 55 "" -- --seeds 3 --repeats 2 --chunk 50 --planner-kernel xla --lstm-kernel xla
+if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
+  timeout 60 python3 -m experiments.check_fused --seeds 3 --obs 16 --repeats 5 2>&1 \
+    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
+  bench pk-3 80 "" -- --seeds 3 --repeats 2 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
+  bench xla-3 75 "" -- --seeds 3 --repeats 2 --chunk 50
 fi
 if [ "$phase" = bench ]; then
   timeout 150 python3 -m experiments.bench_env --batch 1024 8192 32768 2>&1 | tee "$OUT/bench_env.txt"

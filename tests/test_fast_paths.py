@@ -36,8 +36,13 @@ def _plain_learn(tr: Trainer, c, replay, key):
 
 
 def _filled_carry(tr: Trainer, steps: int):
-    carry = jax.jit(tr.init)(seed_keys([3])[0])
-    carry, _ = jax.jit(lambda c: tr.run_chunk(c, steps))(carry)
+    """A carry of ``tr``'s config whose replay holds ``steps`` transitions, driven by the random
+    policy: the same carry (the policy adds no state), without compiling the planner and the
+    learner into the fill. What is compared below only reads the replay and the train state."""
+    filler = Trainer(tr.cfg.replace(policy="random"))
+    carry = jax.jit(filler.init)(seed_keys([3])[0])
+    carry, _ = jax.jit(lambda c: filler.run_chunk(c, steps))(carry)
+    assert int(tr.replay.can_sample(carry.replay)) and int(carry.replay.crash.sum()) > 0
     return carry
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from gcgjax.train import main
 
-TINY = ["--preset=tiny", "--env=empty_hallway", "--no-progress", "--total-steps=300"]
+TINY = ["--preset=tiny", "--env=empty_hallway", "--no-progress", "--total-steps=200"]
 VOLATILE = {"wall_s", "steps_per_s"}  # timing columns: the only ones allowed to differ
 
 
@@ -98,7 +98,7 @@ def test_smoke_run_writes_config_logs_tensorboard_checkpoints(uninterrupted):
     assert (out / "config.json").is_file()
     for s in (0, 1):
         rows = _rows(out / f"seed_{s}" / "progress.csv")
-        assert [int(r["step"]) for r in rows] == [100, 200, 300]
+        assert [int(r["step"]) for r in rows] == [100, 200]
         assert any(p.name.startswith("events") for p in (out / f"seed_{s}" / "tb").iterdir())
         assert float(rows[-1]["episodes"]) >= 1 and rows[-1]["loss"] != ""
     assert "no GPU" in stdout and "done" in stdout and "seed 1" in stdout
@@ -142,7 +142,7 @@ def test_kill_and_resume_equals_uninterrupted_run(uninterrupted, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "gcgjax.train", *TINY, "--seeds=2",
                              f"--out={out}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240
-    while not (out / "checkpoints" / "200").is_dir() and time.time() < deadline:
+    while not (out / "checkpoints" / "100").is_dir() and time.time() < deadline:
         assert proc.poll() is None, "the run ended before it could be killed"
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
@@ -153,7 +153,7 @@ def test_kill_and_resume_equals_uninterrupted_run(uninterrupted, tmp_path):
         assert _rows(out / f"seed_{s}" / "progress.csv") == _rows(full / f"seed_{s}" / "progress.csv")
     step_a, leaves_a = _final_arrays(full)
     step_b, leaves_b = _final_arrays(out)
-    assert step_a == step_b == 300 and len(leaves_a) == len(leaves_b)
+    assert step_a == step_b == 200 and len(leaves_a) == len(leaves_b)
     for x, y in zip(leaves_a, leaves_b):
         np.testing.assert_array_equal(x, y)
     # Params of the two seeds differ (their own key streams), beyond the logs.
@@ -165,10 +165,10 @@ def test_half_written_checkpoint_is_never_the_latest(uninterrupted, tmp_path):
     run = tmp_path / "copy"
     shutil.copytree(uninterrupted[0], run)
     # What a kill during a save leaves: orbax's temporary directory, never renamed into place.
-    partial = run / "checkpoints" / "400.orbax-checkpoint-tmp-1765000000000000"
+    partial = run / "checkpoints" / "300.orbax-checkpoint-tmp-1765000000000000"
     partial.mkdir()
     (partial / "garbage").write_bytes(b"\0" * 10)
-    assert checkpoint_manager(run).latest_step() == 300
+    assert checkpoint_manager(run).latest_step() == 200
 
 
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
@@ -253,7 +253,7 @@ def test_resume_accepts_equal_values_and_a_new_budget(saved_run):
                          "--mode=lifelong", "--horizon=16", "--total-steps=500",
                          "--max-minutes=1.5"])
     assert (opts.seeds, opts.max_minutes, cfg.train.total_steps) == (2, 1.5, 500)
-    assert cfg.train.replay_capacity == 301  # the saved buffer's size: the carry's shape stays
+    assert cfg.train.replay_capacity == 201  # the saved buffer's size: the carry's shape stays
     opts, _ = resolve(["--resume", f"--out={saved_run}", "--env=empty_hallway_lifelong"])
     assert opts.variant == "collision_nobootstrap" and opts.seeds == 2
 
@@ -312,7 +312,7 @@ def test_signal_stops_after_the_chunk_with_a_checkpoint(tmp_path, sig, status):
 def test_second_ctrl_c_exits_at_once(tmp_path):
     out, lines = tmp_path / "run", []
     # One long chunk (30 calls of 10 steps in the first row) so the second Ctrl-C lands inside.
-    proc = _start([*TINY, "--train.chunk-steps=300", f"--out={out}"], lines)
+    proc = _start([*TINY, "--total-steps=300", "--train.chunk-steps=300", f"--out={out}"], lines)
     _wait_for(lines, "first 10 env steps", proc)
     proc.send_signal(signal.SIGINT)
     _wait_for(lines, "stopping after the current chunk", proc)

@@ -17,6 +17,9 @@ from gcgjax.fleet.learner import FleetSizes, LearnerCore  # noqa: E402
 from gcgjax.fleet.protocol import Chunk  # noqa: E402
 
 CHUNK = 8
+# The tests on the local Ray cluster run on one pytest-xdist worker, one at a time (with
+# tests/test_sweep_ray.py): each starts processes that need the CPUs it asked Ray for.
+ON_RAY = pytest.mark.xdist_group("ray")
 
 
 def _small():
@@ -69,6 +72,7 @@ def _increasing(versions):
     return all(tuple(a) < tuple(b) for a, b in zip(versions, versions[1:]))
 
 
+@ON_RAY
 def test_car_killed_mid_chunk_loses_and_duplicates_nothing(local_ray):
     cfg = _small()
     learner = cluster.start_learner(cfg, 1, CHUNK, None, name="L-car-kill", num_cpus=0.5)
@@ -88,6 +92,7 @@ def test_car_killed_mid_chunk_loses_and_duplicates_nothing(local_ray):
     ray.kill(learner)
 
 
+@ON_RAY
 def test_learner_killed_resumes_from_checkpoint_and_cars_reconnect(local_ray, tmp_path):
     cfg = _small()
     name, total = "L-learner-kill", 10
@@ -112,6 +117,7 @@ def test_learner_killed_resumes_from_checkpoint_and_cars_reconnect(local_ray, tm
     ray.kill(learner)
 
 
+@ON_RAY
 def test_lockstep_fleet_beats_random_policy(local_ray):
     """One car in lockstep with the learner = Alg. 1; after a short run on the empty hallway
     its greedy policy drives further than the random policy (as tests/test_learning.py)."""

@@ -1,5 +1,6 @@
 """The paper pipeline: short-budget figures end to end, the results page, the statistics."""
 import csv
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +14,19 @@ def _md_with_other_section(path):
     return path
 
 
-def test_comparisons_short_budget_writes_png_csv_and_its_section(tmp_path):
-    md = _md_with_other_section(tmp_path / "PAPER.md")
-    out = tmp_path / "p"
+@pytest.fixture(scope="module")
+def comparisons(tmp_path_factory):
+    """``paper comparisons --budget short``, run once: its folder and its PAPER.md."""
+    tmp = tmp_path_factory.mktemp("paper")
+    md = _md_with_other_section(tmp / "PAPER.md")
+    out = tmp / "p"
     assert paper.main(["comparisons", "--out", str(out), "--budget", "short",
                        "--paper-md", str(md)]) == 0
+    return out, md
+
+
+def test_comparisons_short_budget_writes_png_csv_and_its_section(comparisons):
+    out, md = comparisons
     fig = out / "comparisons"
     assert (fig / "comparisons.png").stat().st_size > 5000
     rows = list(csv.DictReader(open(fig / "comparisons.csv")))
@@ -144,11 +153,17 @@ def test_the_results_page_claims_nothing_yet():
         assert "±" not in sec  # no numbers of ours before a run made them
 
 
-def test_table_short_budget_offline_dql_and_three_policies(tmp_path):
+def test_table_short_budget_offline_dql_and_three_policies(comparisons, tmp_path, capsys):
     md = tmp_path / "PAPER.md"
     out = tmp_path / "p"
+    # The table's `ours` is the comparisons' `ours` (same budget, world and flags), copied rather
+    # than trained again; the table finds it finished and uses it.
+    ours = comparisons[0] / "comparisons" / "empty_lifelong" / "ours"
+    shutil.copytree(ours, out / "table" / "ours")
+    capsys.readouterr()
     assert paper.main(["table", "--out", str(out), "--budget", "short", "--eval-env",
                        "empty_hallway", "--paper-md", str(md)]) == 0
+    assert "finished already, skipped" in capsys.readouterr().out
     fig = out / "table"
     assert (fig / "table.png").stat().st_size > 5000
     assert (fig / "dql_offline" / "offline.json").is_file()

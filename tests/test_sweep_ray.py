@@ -5,6 +5,7 @@ import csv
 import pytest
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.xdist_group("ray")  # with tests/test_fleet.py's Ray tests: one worker
 
 from experiments import sweep  # noqa: E402
 

@@ -44,7 +44,7 @@ def _chunk(actor, seq, t=CHUNK, value=0):
                  np.zeros(t, bool), (0, 1))
 
 
-def _wait(pred, timeout=90.0):
+def _wait(pred, timeout=300.0):  # generous: a cold XLA cache compiles in every actor
     end = time.perf_counter() + timeout
     while not pred():
         assert time.perf_counter() < end, "timed out"
@@ -77,15 +77,19 @@ def test_car_killed_mid_chunk_loses_and_duplicates_nothing(local_ray):
     cfg = _small()
     learner = cluster.start_learner(cfg, 1, CHUNK, None, name="L-car-kill", num_cpus=0.5)
     car = cluster.start_car(cfg, 0, CHUNK, name="L-car-kill", num_cpus=0.5)
-    car.run.remote()
+    run = car.run.remote()
     _wait(lambda: ray.get(learner.stats.remote())["steps"] >= 2 * CHUNK)
     ray.kill(car)  # somewhere inside a chunk (or a push)
+    with pytest.raises(ray.exceptions.RayActorError):
+        ray.get(run)  # the car is gone
     before = ray.get(learner.stats.remote())["acked"][0]
     car = cluster.start_car(cfg, 0, CHUNK, seed=1, name="L-car-kill", num_cpus=0.5)
     out = ray.get(car.run.remote(num_chunks=3))
     s = ray.get(learner.stats.remote())
-    n = before + 3
-    assert out["seq"] == n and s["acked"] == [n]
+    n = out["seq"]
+    # The new car continues the numbering from the learner's ack: 3 more chunks, after the one
+    # push the dead car may still have had in flight when `before` was read.
+    assert n in (before + 3, before + 4) and s["acked"] == [n]
     assert s["received"] == [(0, i) for i in range(n)]  # each seq once, in order
     assert s["replay_counts"] == [n * CHUNK]
     assert _increasing(out["versions_seen"])

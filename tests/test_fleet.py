@@ -17,6 +17,9 @@ from gcgjax.fleet.learner import FleetSizes, LearnerCore  # noqa: E402
 from gcgjax.fleet.protocol import Chunk  # noqa: E402
 
 CHUNK = 8
+# The tests on the local Ray cluster run on one pytest-xdist worker, one at a time (with
+# tests/test_sweep_ray.py): each starts processes that need the CPUs it asked Ray for.
+ON_RAY = pytest.mark.xdist_group("ray")
 
 
 def _small():
@@ -41,7 +44,7 @@ def _chunk(actor, seq, t=CHUNK, value=0):
                  np.zeros(t, bool), (0, 1))
 
 
-def _wait(pred, timeout=90.0):
+def _wait(pred, timeout=300.0):  # generous: a cold XLA cache compiles in every actor
     end = time.perf_counter() + timeout
     while not pred():
         assert time.perf_counter() < end, "timed out"
@@ -69,25 +72,31 @@ def _increasing(versions):
     return all(tuple(a) < tuple(b) for a, b in zip(versions, versions[1:]))
 
 
+@ON_RAY
 def test_car_killed_mid_chunk_loses_and_duplicates_nothing(local_ray):
     cfg = _small()
     learner = cluster.start_learner(cfg, 1, CHUNK, None, name="L-car-kill", num_cpus=0.5)
     car = cluster.start_car(cfg, 0, CHUNK, name="L-car-kill", num_cpus=0.5)
-    car.run.remote()
+    run = car.run.remote()
     _wait(lambda: ray.get(learner.stats.remote())["steps"] >= 2 * CHUNK)
     ray.kill(car)  # somewhere inside a chunk (or a push)
+    with pytest.raises(ray.exceptions.RayActorError):
+        ray.get(run)  # the car is gone
     before = ray.get(learner.stats.remote())["acked"][0]
     car = cluster.start_car(cfg, 0, CHUNK, seed=1, name="L-car-kill", num_cpus=0.5)
     out = ray.get(car.run.remote(num_chunks=3))
     s = ray.get(learner.stats.remote())
-    n = before + 3
-    assert out["seq"] == n and s["acked"] == [n]
+    n = out["seq"]
+    # The new car continues the numbering from the learner's ack: 3 more chunks, after the one
+    # push the dead car may still have had in flight when `before` was read.
+    assert n in (before + 3, before + 4) and s["acked"] == [n]
     assert s["received"] == [(0, i) for i in range(n)]  # each seq once, in order
     assert s["replay_counts"] == [n * CHUNK]
     assert _increasing(out["versions_seen"])
     ray.kill(learner)
 
 
+@ON_RAY
 def test_learner_killed_resumes_from_checkpoint_and_cars_reconnect(local_ray, tmp_path):
     cfg = _small()
     name, total = "L-learner-kill", 10
@@ -112,6 +121,7 @@ def test_learner_killed_resumes_from_checkpoint_and_cars_reconnect(local_ray, tm
     ray.kill(learner)
 
 
+@ON_RAY
 def test_lockstep_fleet_beats_random_policy(local_ray):
     """One car in lockstep with the learner = Alg. 1; after a short run on the empty hallway
     its greedy policy drives further than the random policy (as tests/test_learning.py)."""

@@ -34,6 +34,22 @@ def sized(cfg, env: str, chunk: int):
         chunk_steps=chunk))
 
 
+MODEL_FLAGS = {"lstm_inputs": ("precompute", "per_step"), "planner_kernel": ("auto", "pallas", "xla"),
+               "lstm_kernel": ("auto", "pallas", "xla"), "planner_dtype": ("float32", "bfloat16")}
+"""The model's speed knobs a benchmark may override (``--planner-kernel`` ...)."""
+
+
+def add_model_flags(p: argparse.ArgumentParser) -> None:
+    for name, choices in MODEL_FLAGS.items():
+        p.add_argument("--" + name.replace("_", "-"), default=None, choices=[None, *choices])
+
+
+def with_model_flags(cfg, a: argparse.Namespace):
+    """cfg with the model speed knobs given on the command line (the rest as the variant says)."""
+    given = {n: getattr(a, n) for n in MODEL_FLAGS if getattr(a, n)}
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **given))
+
+
 def build(cfg, seeds: int, chunk: int, learn: bool = True):
     """(compiled chunk fn, a carry that has left the learning-starts phase, compile seconds).
 
@@ -85,23 +101,14 @@ def main(argv=None) -> None:
                    help="updates per step (default: the variant's; 0: no update graph)")
     p.add_argument("--samples", type=int, nargs="+", default=[None],
                    help="planner K (default: the variant's)")
-    p.add_argument("--lstm-inputs", default=None, choices=[None, "precompute", "per_step"])
-    p.add_argument("--planner-kernel", default=None, choices=[None, "auto", "pallas", "xla"])
-    p.add_argument("--lstm-kernel", default=None, choices=[None, "auto", "pallas", "xla"])
-    p.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])
+    add_model_flags(p)
     p.add_argument("--chunk", type=int, default=100)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--trace", default=None, help="write a profiler trace of one chunk here")
     p.add_argument("--tag", default="", help="label carried into the JSON line")
     a = p.parse_args(argv)
-    base = presets.apply(a.preset, variants.get(a.variant))
-    model = base.model
-    if a.lstm_inputs:
-        model = dataclasses.replace(model, lstm_inputs=a.lstm_inputs)
-    for name in ("planner_kernel", "lstm_kernel", "planner_dtype"):
-        if getattr(a, name):
-            model = dataclasses.replace(model, **{name: getattr(a, name)})
-    base = sized(dataclasses.replace(base, model=model), a.env, a.chunk)
+    base = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
+                 a.chunk)
     dev = jax.devices()[0]
     print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}, variant "
           f"{a.variant}, H={base.horizon}, batch {base.train.batch_size}, precision "

@@ -4,7 +4,7 @@
 #                                                         # then the CLI 3-seed run, baseline, profile
 #   bash experiments/gpu_perf.sh one                      # one call: options, profile, baseline
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
-#   bash experiments/gpu_perf.sh probe|final|short|mini   # the step's speed, kernels, XLA flags
+#   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
 #   bash experiments/gpu_perf.sh train [MINUTES] [VARIANT] # the paper's 3-seed run via the CLI
@@ -15,7 +15,7 @@
 # to time the old code in the same call. Results go to $OUT as they arrive; GPU_COMMIT names the
 # commit.
 set -u
-phase=${1:-probe}
+phase=${1:-one}
 OUT=${OUT:-$PWD/gpu-out}
 mkdir -p "$OUT"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
@@ -55,20 +55,6 @@ print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.planner-dtype={b.get('planner_dtype', 'float32')}")
 PY
 }
-if [ "$phase" = probe ]; then  # one call: where the step's time goes, and what each idea buys
-  bench xla-3 80 "" -- --seeds 3 --updates 4 0 --repeats 3 --planner-kernel xla --lstm-kernel xla
-  timeout 70 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_xla3.txt" 2>&1 \
-    | grep -v -i warp
-  bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel pallas
-  bench cb-3 70 "$CB" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel xla
-  timeout 110 python3 -m experiments.check_fused --seeds 3 --repeats 10 \
-    --settings 16:2 64:4 2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
-  bench pbf-3 70 "" -- --seeds 3 --repeats 3 --planner-kernel pallas --planner-dtype bfloat16 \
-    --lstm-kernel pallas
-  if [ -d .base ]; then
-    (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3)
-  fi
-fi
 if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CLI run in background
   timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
@@ -96,6 +82,7 @@ if [ "$phase" = one ]; then  # one call, most important first: options timed, pr
     $(echo "$best" | sed 's/--model\./--/g') 2>&1 | grep -v -i "import warp\|import mujoco_warp"
   bench lstmk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
   if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  bench cb-3 70 "$CB" -- --seeds 3 --repeats 3 --chunk 50 $(echo "$best" | sed 's/--model\./--/g')
 fi
 if [ "$phase" = collect ]; then  # call 2 of 2: wait for the CLI run, then baseline and profile
   for i in $(seq 1 ${2:-420}); do [ -f runs/train.done ] && break; sleep 1; done
@@ -129,37 +116,6 @@ fi
 if [ "$phase" = seeds ]; then  # step-seeds/s against seeds, ours and dql
   bench ours-seeds 300 "" -- --seeds ${2:-1 8 32 128} --repeats 3
   bench dql-seeds 250 "" -- --variant dql --seeds ${2:-1 8 32 128} --repeats 3
-fi
-if [ "$phase" = final ]; then  # one call: kernel check, three step configs, then a CLI run of the best
-  timeout 75 python3 -m experiments.check_fused --seeds 3 --repeats 10 --settings 64:8 16:2 2>&1 \
-    | grep -v -i warp | tee "$OUT/check_fused.txt"
-  bench lstmk-3 75 "" -- --seeds 3 --planner-kernel xla --lstm-kernel pallas
-  bench both-3 75 "" -- --seeds 3 --planner-kernel pallas --lstm-kernel pallas
-  bench xla-3 75 "" -- --seeds 3 --planner-kernel xla --lstm-kernel xla
-  if [ -d .base ]; then
-    (cd .base && bench base-3 70 "" -- --seeds 3)
-  fi
-  best=$(python3 - "$OUT/bench.txt" <<'PY'
-import json, sys
-rows = [json.loads(l[6:]) for l in open(sys.argv[1]) if l.startswith("json: ")]
-rows = [r for r in rows if r["tag"] != "base-3"]
-rows = [r for r in rows if r["finite"]]
-b = min(rows, key=lambda r: r["step_ms"]) if rows else {"planner_kernel": "xla", "lstm_kernel": "xla"}
-print(f"--model.planner-kernel={b['planner_kernel']} --model.lstm-kernel={b['lstm_kernel']}")
-PY
-)
-  echo "best: $best" | tee -a "$OUT/bench.txt"
-  python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=3 --no-progress \
-    --max-minutes="${2:-3.3}" --train.checkpoint-every=800000 $best --out runs/ours 2>&1 \
-    | grep -v -i warp | tee "$OUT/train_ours.txt"
-  tar czf "$OUT/runs_ours.tgz" --exclude=checkpoints --exclude=tb runs/ours
-fi
-if [ "$phase" = short ]; then  # what fits a few device minutes: kernel check and three step configs
-  timeout 50 python3 -m experiments.check_fused --seeds 3 --obs 16 --repeats 10 --settings 16:2 64:8 \
-    2>&1 | grep -v -i warp | tee "$OUT/check_fused.txt"
-  bench lstmk-3 65 "" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel pallas
-  bench both-3 65 "" -- --seeds 3 --repeats 3 --planner-kernel pallas --lstm-kernel pallas
-  bench xla-3 65 "" -- --seeds 3 --repeats 3 --planner-kernel xla --lstm-kernel xla
 fi
 if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
   timeout 60 python3 -m experiments.check_fused --seeds 3 --obs 16 --repeats 5 2>&1 \

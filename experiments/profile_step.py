@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import glob
 import gzip
 import json
@@ -25,7 +24,7 @@ import time
 
 import jax
 
-from experiments.bench_step import build, sized
+from experiments.bench_step import add_model_flags, build, sized, with_model_flags
 from gcgjax import presets, variants
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
@@ -111,17 +110,11 @@ def main(argv=None) -> None:
     ap.add_argument("--env", default="cluttered_hallway")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--chunk", type=int, default=20)
-    ap.add_argument("--planner-kernel", default=None, choices=[None, "pallas", "xla"])
-    ap.add_argument("--lstm-kernel", default=None, choices=[None, "pallas", "xla"])
-    ap.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])
+    add_model_flags(ap)
     ap.add_argument("--out", default=None, help="also write the summary to this file")
     a = ap.parse_args(argv)
-    cfg = presets.apply(a.preset, variants.get(a.variant))
-    for name in ("planner_kernel", "lstm_kernel", "planner_dtype"):
-        if getattr(a, name):
-            cfg = dataclasses.replace(cfg, model=dataclasses.replace(
-                cfg.model, **{name: getattr(a, name)}))
-    cfg = sized(cfg, a.env, a.chunk)
+    cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
+                a.chunk)
     compiled, carry, _ = build(cfg, a.seeds, a.chunk)
     carry, logs = compiled(carry)
     jax.block_until_ready(logs)

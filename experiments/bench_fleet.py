@@ -47,7 +47,8 @@ def measure(cfg, n: int, seconds: float, chunk: int, publish_every: int) -> dict
         s0, t0 = ray.get(learner.stats.remote()), time.perf_counter()
         time.sleep(seconds)
         s1, t1 = ray.get(learner.stats.remote()), time.perf_counter()
-        st = np.asarray(s1["staleness"][len(s0["staleness"]):], float)
+        new = s1["staleness_n"] - s0["staleness_n"]  # chunks received while measuring
+        st = np.asarray(s1["staleness"][len(s1["staleness"]) - new:] if new else [], float)
         for c in cars:
             c.stop.remote()
         return dict(actors=n, transitions_s=(s1["steps"] - s0["steps"]) / (t1 - t0),

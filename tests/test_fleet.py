@@ -13,7 +13,7 @@ from gcgjax import presets, variants  # noqa: E402
 from gcgjax.config import ModelConfig  # noqa: E402
 from gcgjax.fleet import cluster  # noqa: E402
 from gcgjax.fleet.evaluate import eval_distances  # noqa: E402
-from gcgjax.fleet.learner import FleetSizes, LearnerCore  # noqa: E402
+from gcgjax.fleet.learner import FleetSizes, LearnerCore, Stream  # noqa: E402
 from gcgjax.fleet.protocol import Chunk  # noqa: E402
 
 CHUNK = 8
@@ -51,6 +51,16 @@ def _wait(pred, timeout=300.0):  # generous: a cold XLA cache compiles in every 
         time.sleep(0.1)
 
 
+def test_stream_keeps_totals_of_everything_and_only_the_last_entries():
+    s = Stream(keep=3)
+    for x in [4, 1, 9, 2, 5]:
+        s.add(x)
+    assert (s.n, s.mean(), s.max()) == (5, 4.2, 9)  # over all five, though 9 is no longer kept
+    assert list(s.recent) == [9, 2, 5]
+    assert s.since(3) == [2, 5] and s.since(0) == [9, 2, 5] and s.since(5) == []
+    assert Stream().max() == 0 and np.isnan(Stream().mean())
+
+
 def test_learner_adds_each_chunk_once_and_refuses_gaps():
     core = LearnerCore(_small(), FleetSizes(cars=2, chunk=CHUNK, capacity=64), jax.random.key(0))
     assert core.push(_chunk(0, 0, value=1))[1]
@@ -63,7 +73,7 @@ def test_learner_adds_each_chunk_once_and_refuses_gaps():
     # Car 0's ring holds its two chunks in order (frames 1 then 4), car 1's its own (3).
     np.testing.assert_array_equal(rp.frames[0, :2 * CHUNK, 0, 0], [1] * CHUNK + [4] * CHUNK)
     np.testing.assert_array_equal(rp.frames[1, :CHUNK, 0, 0], [3] * CHUNK)
-    assert core.received == [(0, 0), (1, 0), (0, 1)]
+    assert list(core.received.recent) == [(0, 0), (1, 0), (0, 1)]
     with pytest.raises(ValueError, match="chunk of 3 steps"):
         core.push(_chunk(1, 1, t=3))
 

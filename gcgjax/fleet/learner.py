@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -34,6 +35,35 @@ from gcgjax.config import Config
 from gcgjax.fleet.protocol import NO_VERSION, Ack, Chunk, Params, Version
 from gcgjax.replay import Replay, ReplayState
 
+
+
+HISTORY = 10_000  # entries each of the learner's logs keeps (totals cover the whole life)
+
+
+class Stream:
+    """An append-only log of numbers (or tuples) in bounded memory: count, sum and max over
+    everything added, and the last ``keep`` entries."""
+
+    def __init__(self, keep: int = HISTORY):
+        self.n, self.total, self._max = 0, 0.0, None
+        self.recent: deque = deque(maxlen=keep)
+
+    def add(self, x) -> None:
+        self.n += 1
+        self.recent.append(x)
+        if isinstance(x, (int, float, np.number)):
+            self.total += float(x)
+            self._max = x if self._max is None else max(self._max, x)
+
+    def mean(self) -> float:
+        return self.total / self.n if self.n else float("nan")
+
+    def max(self):
+        return 0 if self._max is None else self._max
+
+    def since(self, n: int) -> list:
+        """Entries added after the first ``n`` (those still kept)."""
+        return list(self.recent)[max(0, len(self.recent) - (self.n - n)):] if self.n > n else []
 
 class LearnerState(NamedTuple):
     """Everything a restarted learner needs: what its checkpoint holds."""
@@ -99,9 +129,11 @@ class LearnerCore:
         self.rounds = int(self.state.rounds)
         self.version: Version = NO_VERSION
         self.published: Params | None = None
-        self.staleness: list[int] = []   # versions behind, per received chunk
-        self.received: list[tuple[int, int]] = []  # (actor_id, seq) in the order added
-        self.episode_distances: list[float] = []
+        # Bounded logs, so a long run's learner does not grow without limit: totals over the
+        # whole life, the last HISTORY entries kept (ask ``since`` for those after a count).
+        self.staleness = Stream()          # versions behind, per received chunk
+        self.received = Stream()           # (actor_id, seq) in the order added
+        self.episode_distances = Stream()  # metres per episode the cars finished
         self.publish()
 
     # ------------------------------------------------------------------ pure pieces
@@ -167,10 +199,11 @@ class LearnerCore:
             self.state = self.state._replace(replay=self._add(self.state.replay, a, arrays))
             self.acked[a] += 1
             self.steps += len(chunk)
-            self.received.append((a, chunk.seq))
-            self.episode_distances.extend(chunk.episode_distances)
+            self.received.add((a, chunk.seq))
+            for d in chunk.episode_distances:
+                self.episode_distances.add(d)
             if chunk.version[0] == self.version[0]:
-                self.staleness.append(self.version[1] - chunk.version[1])
+                self.staleness.add(self.version[1] - chunk.version[1])
         return self.ack(a, added), added
 
     def ack(self, actor_id: int, added: bool = False) -> Ack:
@@ -315,14 +348,13 @@ class LearnerServer:
         self._check()
         with self.lock:
             s = self.core.stats()
-            st = np.asarray(self.core.staleness, float)
+            st = self.core.staleness
             s.update(wall=time.perf_counter() - self.t0,
-                     staleness_mean=float(st.mean()) if st.size else float("nan"),
-                     staleness_max=int(st.max()) if st.size else 0,
-                     staleness=list(self.core.staleness),
-                     episodes=len(self.core.episode_distances),
+                     staleness_mean=st.mean(), staleness_max=int(st.max()),
+                     staleness_n=st.n, staleness=list(st.recent),
+                     episodes=self.core.episode_distances.n,
                      replay_counts=np.asarray(self.core.state.replay.count).tolist(),
-                     received=list(self.core.received))
+                     received_n=self.core.received.n, received=list(self.core.received.recent))
             return s
 
     def params(self) -> dict:

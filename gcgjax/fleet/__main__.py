@@ -3,7 +3,8 @@
 Starts one learner and ``--actors`` cars as Ray actors (a local Ray instance, or the cluster at
 ``--ray``), runs until the learner has ``--total-steps`` transitions, restarting any car whose
 process dies, then checkpoints and prints the final greedy evaluation. Rerun with the same
-``--out`` to resume from the learner's checkpoint. Bad input: one message, exit status 2.
+``--out`` to resume from the learner's checkpoint (and the same ``--outbox-dir``, if given, so
+the cars resend the chunks that checkpoint lacks). Bad input: one message, exit status 2.
 """
 from __future__ import annotations
 
@@ -32,6 +33,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--total-steps", type=int, default=None, help="transitions to learn from")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="run directory (learner checkpoints, summary)")
+    p.add_argument("--outbox-dir", default=None, metavar="DIR",
+                   help="keep each car's unconfirmed chunks on disk in DIR/car_<id> (on the "
+                        "car's machine; a fresh DIR per run), so a restarted car resends them "
+                        "(default: in the car's memory only)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="Ray cluster address (default: start a local instance)")
     return p
@@ -54,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
         envs.make(t.env, mode=t.env_mode, reward=cfg.output)
         if a.actors < 1 or a.chunk < 1 or a.publish_every < 1:
             raise ValueError("--actors, --chunk and --publish-every must be >= 1")
+        outbox = None if a.outbox_dir is None else Path(a.outbox_dir)
+        if outbox is not None:
+            outbox.mkdir(parents=True, exist_ok=True)
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
     except (ValueError, OSError) as e:
@@ -68,10 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     learner = cluster.start_learner(cfg, a.actors, a.chunk, out, a.seed, a.mode,
                                     a.publish_every)
     cars = {i: cluster.start_car(cfg, i, a.chunk, a.seed, a.pace, a.crash_signal,
-                                 num_cpus=0.5) for i in range(a.actors)}
+                                 num_cpus=0.5, outbox_dir=outbox) for i in range(a.actors)}
     runs = {i: c.run.remote() for i, c in cars.items()}
     stats = cluster.supervise(cfg, cars, runs, learner, cfg.train.total_steps, a.chunk, a.seed,
-                              a.pace, a.crash_signal, car_cpus=0.5)
+                              a.pace, a.crash_signal, car_cpus=0.5, outbox_dir=outbox)
     for c in cars.values():
         c.stop.remote()
     ray.get(learner.checkpoint.remote())

@@ -21,6 +21,7 @@ import envs
 from gcgjax import planner
 from gcgjax.config import Config
 from gcgjax.fleet import robot as robot_mod
+from gcgjax.fleet.outbox import Outbox
 from gcgjax.fleet.protocol import NO_VERSION, Ack, Chunk, Params, Version
 from gcgjax.graph import Graph
 
@@ -132,34 +133,48 @@ class CarServer:
     ``run`` drives until ``stop()`` or ``num_chunks`` chunks; a dead learner is looked up again
     by name (it may be restarting from its checkpoint) and the unconfirmed chunks resent. The car
     waits for each chunk's ack, so a lockstep learner (which trains before acking) holds it.
+    outbox_dir: None keeps the unconfirmed chunks in memory (lost if this car dies); a directory
+    (this car's own, on its machine) keeps them on disk too, and a car started again on it
+    resends them (``gcgjax.fleet.outbox``).
     """
 
     def __init__(self, cfg: Config, actor_id: int, chunk: int, seed: int, learner_name: str,
-                 pace: str = "free", crash_signal: str = "sim"):
+                 pace: str = "free", crash_signal: str = "sim", outbox_dir: str | None = None):
+        self.outbox = Outbox(outbox_dir)
+        if any(c.actor_id != actor_id for c in self.outbox.chunks):
+            raise ValueError(f"outbox {outbox_dir} holds another car's chunks (car {actor_id})")
         self.core = CarCore(cfg, actor_id, chunk, seed, pace, crash_signal)
         self.learner_name = learner_name
         self.learner = None
-        self.outbox: list[Chunk] = []
         self.seq = None
         self._stop = False
         self.versions_seen: list[Version] = []
         self.reconnects = 0
 
     def _connect(self, timeout: float = 120.0):
+        """Find the learner (waiting while it restarts), resend what it lacks, pull params."""
         import ray
         deadline = time.perf_counter() + timeout
         while True:
             try:
                 self.learner = ray.get_actor(self.learner_name)
-                nxt = ray.get(self.learner.acked.remote(self.core.actor_id))
-                break
-            except (ValueError, ray.exceptions.RayActorError):
-                if time.perf_counter() > deadline:
-                    raise
-                time.sleep(0.2)
-        if self.seq is None:
-            self.seq = nxt  # a (re)started car continues the numbering the learner expects
-        self.outbox = [c for c in self.outbox if c.seq >= nxt]
+            except ValueError:  # no actor of that name (yet): the learner is restarting
+                pass
+            else:
+                try:
+                    return self._sync()
+                except ray.exceptions.RayActorError:  # it died (again) meanwhile
+                    pass
+            if time.perf_counter() > deadline:
+                raise TimeoutError(f"no learner {self.learner_name!r} for {timeout:.0f} s")
+            time.sleep(0.2)
+
+    def _sync(self):
+        import ray
+        ack = ray.get(self.learner.ack.remote(self.core.actor_id))
+        self.seq, resend = self.outbox.reconnect(ack, self.seq)
+        for c in resend:
+            self._handle(ray.get(self.learner.push.remote(c)))
         self._pull()
 
     def _call(self, fn):
@@ -171,15 +186,9 @@ class CarServer:
             except ray.exceptions.RayActorError:
                 self.reconnects += 1
                 self._connect()
-                self._resend()
-
-    def _resend(self):
-        import ray
-        for c in list(self.outbox):
-            self._handle(ray.get(self.learner.push.remote(c)))
 
     def _handle(self, ack: Ack):
-        self.outbox = [c for c in self.outbox if c.seq >= ack.durable]
+        self.outbox.confirm(ack.durable)
         if tuple(ack.version) > tuple(self.core.version):
             self._pull()
 
@@ -199,7 +208,7 @@ class CarServer:
         sent = 0
         while not self._stop and (num_chunks is None or sent < num_chunks):
             chunk = self.core.drive(self.seq)
-            self.outbox.append(chunk)
+            self.outbox.add(chunk)
             self.seq += 1
             self._call(lambda: self._handle(ray.get(self.learner.push.remote(chunk))))
             sent += 1

@@ -5,6 +5,9 @@
     runs = {i: h.run.remote() for i, h in enumerate(handles)}
     supervise(...)   # restarts a car whose process died; it resumes its sequence numbers
 
+With ``outbox_dir`` each car also keeps its unconfirmed chunks on disk (``outbox_dir/car_<id>``),
+so a car restarted after its process died resends them even if the learner restarted too.
+
 A learner started with the same ``out`` resumes from ``out/learner`` (its orbax checkpoints).
 """
 from __future__ import annotations
@@ -36,17 +39,23 @@ def start_learner(cfg: Config, cars: int, chunk: int, out: Path | None, seed: in
 
 def start_car(cfg: Config, actor_id: int, chunk: int, seed: int = 0, pace: str = "free",
               crash_signal: str = "sim", name: str = LEARNER_NAME,
-              num_cpus: float = 1):
-    """Car ``actor_id`` as a Ray actor; call ``.run.remote(num_chunks)`` to drive."""
+              num_cpus: float = 1, outbox_dir: Path | None = None):
+    """Car ``actor_id`` as a Ray actor; call ``.run.remote(num_chunks)`` to drive.
+
+    outbox_dir: keep the car's unconfirmed chunks on disk in ``outbox_dir/car_<actor_id>`` (a
+    path on the car's machine), so a car started again after a crash resends them."""
     import ray
     cls = ray.remote(max_concurrency=2, num_cpus=num_cpus)(CarServer)
-    return cls.remote(cfg, actor_id, chunk, seed, name, pace, crash_signal)
+    own = None if outbox_dir is None else str(Path(outbox_dir).resolve() / f"car_{actor_id}")
+    return cls.remote(cfg, actor_id, chunk, seed, name, pace, crash_signal, own)
 
 
 def supervise(cfg: Config, cars: dict, runs: dict, learner, total_steps: int, chunk: int,
               seed: int = 0, pace: str = "free", crash_signal: str = "sim",
-              car_cpus: float = 1, report=print, every: float = 5.0) -> dict:
-    """Wait until the learner has ``total_steps`` transitions; restart any car that died."""
+              car_cpus: float = 1, outbox_dir: Path | None = None, report=print,
+              every: float = 5.0) -> dict:
+    """Wait until the learner has ``total_steps`` transitions; restart any car that died (on
+    its ``outbox_dir``, so it resends what the dead one had not seen checkpointed)."""
     import ray
     last = time.perf_counter()
     restarts = {i: 0 for i in cars}
@@ -63,7 +72,7 @@ def supervise(cfg: Config, cars: dict, runs: dict, learner, total_steps: int, ch
                 report(f"fleet: car {i} died; restarting it")
             restarts[i] += 1  # a fresh key stream: the restarted car does not replay its past
             cars[i] = start_car(cfg, i, chunk, seed + 1_000_003 * restarts[i], pace, crash_signal,
-                                num_cpus=car_cpus)
+                                num_cpus=car_cpus, outbox_dir=outbox_dir)
             runs[i] = cars[i].run.remote()
         if time.perf_counter() - last > every:
             last = time.perf_counter()

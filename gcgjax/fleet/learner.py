@@ -335,6 +335,11 @@ class LearnerServer:
         with self.lock:
             return int(self.core.acked[actor_id])
 
+    def ack(self, actor_id: int) -> Ack:
+        """Where car ``actor_id`` stands (next seq expected, checkpointed below), without a chunk."""
+        with self.lock:
+            return self.core.ack(actor_id)
+
     def pull(self, have: Version) -> Params | None:
         with self.lock:
             return self.core.pull(have)

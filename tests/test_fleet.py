@@ -14,6 +14,7 @@ from gcgjax.config import ModelConfig  # noqa: E402
 from gcgjax.fleet import cluster  # noqa: E402
 from gcgjax.fleet.evaluate import eval_distances  # noqa: E402
 from gcgjax.fleet.learner import FleetSizes, LearnerCore, Stream  # noqa: E402
+from gcgjax.fleet.outbox import Outbox  # noqa: E402
 from gcgjax.fleet.protocol import Chunk  # noqa: E402
 
 CHUNK = 8
@@ -196,3 +197,70 @@ def test_learner_checkpoint_restores_the_full_state(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(back.state.replay.frames, core.state.replay.frames)
     assert int(back.state.train.n_updates) > 0
+
+
+def test_car_outbox_on_disk_survives_the_car_and_the_learner_dying_together(tmp_path):
+    """Car 0 sends chunks 0..4; the learner acks all (next 5) but has checkpointed only 0..1
+    (durable 2); both die. A new car on the same outbox directory and the learner restored from
+    its checkpoint (expecting 2) end with chunks 2, 3, 4 in the learner exactly once."""
+    cfg = _small()
+    sizes = FleetSizes(cars=1, chunk=CHUNK, capacity=64)
+    learner = LearnerCore(cfg, sizes, jax.random.key(0), tmp_path / "learner")
+    car = Outbox(tmp_path / "car_0")
+    seq, _ = car.reconnect(learner.ack(0), None)
+    for seq in range(seq, 5):  # CarServer.run's order: on disk first, then push, then confirm
+        c = _chunk(0, seq, value=10 + seq)
+        car.add(c)
+        car.confirm(learner.push(c)[0].durable)
+        if seq == 1:
+            learner.checkpoint()
+    ack = learner.ack(0)
+    assert (ack.next_seq, ack.durable) == (5, 2) and [c.seq for c in car.chunks] == [2, 3, 4]
+    del learner, car  # both die
+
+    learner = LearnerCore(cfg, sizes, jax.random.key(1), tmp_path / "learner")
+    car = Outbox(tmp_path / "car_0")
+    assert learner.acked.tolist() == [2]
+    seq, resend = car.reconnect(learner.ack(0), None)
+    assert seq == 5  # after the car's own files, not the learner's older next_seq
+    for c in resend + resend:  # a second resend (a lost ack) adds nothing
+        car.confirm(learner.push(c)[0].durable)
+    new = _chunk(0, seq, value=15)
+    car.add(new)
+    car.confirm(learner.push(new)[0].durable)
+    assert list(learner.received.recent) == [(0, 2), (0, 3), (0, 4), (0, 5)]
+    assert learner.acked.tolist() == [6] and learner.state.replay.count.tolist() == [6 * CHUNK]
+    np.testing.assert_array_equal(learner.state.replay.frames[0, :6 * CHUNK, 0, 0],
+                                  np.repeat(np.arange(10, 16), CHUNK))
+    learner.checkpoint()
+    car.confirm(learner.ack(0).durable)
+    assert len(car) == 0 and not list((tmp_path / "car_0").iterdir())
+
+
+@ON_RAY
+def test_car_restarted_on_its_outbox_dir_resends_what_the_restored_learner_lacks(local_ray,
+                                                                                   tmp_path):
+    """cluster.start_car(outbox_dir=...) end to end: chunk 2 was acked, not checkpointed, when
+    car and learner died; the new car drives one chunk (3) and the learner has 2 and 3."""
+    cfg, name = _small(), "L-outbox"
+
+    def learner_():
+        return cluster.start_learner(cfg, 1, CHUNK, tmp_path, name=name, num_cpus=0.5,
+                                     checkpoint_every=2 * CHUNK)  # after chunk 1: durable 2
+
+    def car_(seed):
+        return cluster.start_car(cfg, 0, CHUNK, seed=seed, name=name, num_cpus=0.5,
+                                 outbox_dir=tmp_path / "outbox")
+
+    learner, car = learner_(), car_(0)
+    out = ray.get(car.run.remote(num_chunks=3))
+    assert out["seq"] == 3 and out["outbox"] == 1  # chunk 2
+    ray.kill(car)
+    ray.kill(learner)
+    learner, car = learner_(), car_(1)
+    out = ray.get(car.run.remote(num_chunks=1))
+    s = ray.get(learner.stats.remote())
+    assert out["steps"] == CHUNK and out["seq"] == 4
+    assert s["received"] == [(0, 2), (0, 3)] and s["acked"] == [4]
+    assert s["replay_counts"] == [4 * CHUNK]
+    ray.kill(learner)

@@ -163,6 +163,9 @@ def test_cli_rejects_bad_input_before_starting_anything(tmp_path, capsys):
     assert "unknown variant 'nope'" in capsys.readouterr().err
     assert main(["--actors", "0", "--out", str(tmp_path / "b")]) == 2
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    (tmp_path / "file").write_text("")
+    assert main(["--outbox-dir", str(tmp_path / "file" / "box"), "--out", str(tmp_path / "c")]) == 2
+    assert "error:" in capsys.readouterr().err and not (tmp_path / "c").exists()
 
 
 def test_car_labels_from_the_crash_detector_equal_the_simulator_flags():

@@ -6,8 +6,12 @@ way a real car would run it); ``CarServer`` is that loop as a Ray actor with rec
 Per control step: stack the last F camera frames (older ones zeroed across an episode start, as
 the simulator does) -> plan + explore (``gcgjax.planner``) -> ``robot.command`` -> crash from the
 simulator's flag or from ``robot.detect`` on the IMU/encoder -> ``backup`` after a crash ->
-record the step. Every ``chunk`` steps the chunk is sent; the car keeps each chunk until the
-learner reports it checkpointed, and after a reconnect resends from the learner's ``next_seq``.
+record the step. Every ``chunk`` steps the chunk is sent; the car keeps each chunk in its
+``Outbox`` until the learner reports it checkpointed, and after a reconnect resends from the
+learner's ``next_seq``. In memory that covers a learner restart; with ``outbox_dir`` each chunk is
+also on disk from the moment it is made, so a car restarted on that directory -- even while the
+learner restarts from an older checkpoint -- resends what the learner lacks and numbers on after
+its own newest chunk (``gcgjax.fleet.outbox``).
 """
 from __future__ import annotations
 

@@ -336,7 +336,7 @@ class LearnerServer:
             return int(self.core.acked[actor_id])
 
     def ack(self, actor_id: int) -> Ack:
-        """Where car ``actor_id`` stands (next seq expected, checkpointed below), without a chunk."""
+        """Where car ``actor_id`` stands (next seq expected, durable below) without a chunk."""
         with self.lock:
             return self.core.ack(actor_id)
 

@@ -13,6 +13,7 @@ fresh one per run: the files carry no run id.
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,7 @@ class Outbox:
             for p in sorted(self.dir.glob("chunk_*.npz")):
                 try:
                     loaded.append(load_chunk(p))
-                except (OSError, ValueError, KeyError) as e:
+                except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
                     raise ValueError(f"outbox {self.dir}: unreadable chunk file {p.name}: {e}")
             self.chunks = sorted(loaded, key=lambda c: c.seq)
 

@@ -190,9 +190,11 @@ def test_learner_checkpoint_restores_the_full_state(tmp_path):
         core.push(_chunk(0, seq, value=seq + 1))
     core.push(_chunk(1, 0, value=9))
     core.checkpoint()
-    core.train(core.pending_rounds())  # newer params, no new data: the same step is replaced
+    core.train(core.pending_rounds())  # newer params, no new data: saved as a newer checkpoint
     core.checkpoint()
     assert core.ack(0).durable == 2 and core.ack(1).durable == 1
+    # The earlier save was kept while the newer one was written: a kill mid-save falls back to it.
+    assert core.mngr.all_steps() == [0, 1]
     back = LearnerCore(cfg, sizes, jax.random.key(1), tmp_path)
     assert back.acked.tolist() == [2, 1] and back.steps == 3 * CHUNK and back.rounds == 3 * CHUNK
     assert back.version[0] == 1 and back.version > core.version  # a new life sorts after

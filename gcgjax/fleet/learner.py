@@ -248,9 +248,12 @@ class LearnerCore:
         import orbax.checkpoint as ocp
         if self.mngr is None:
             return
-        if self.mngr.latest_step() == self.steps:  # no new data, maybe newer params: replace it
-            self.mngr.delete(self.steps)  # (the previous checkpoint is kept meanwhile)
-        self.mngr.save(self.steps, args=ocp.args.StandardSave(self.full_state()), force=True)
+        # Numbered by save, not by transitions: a save with no new data (newer params) is a new
+        # step, so the one before stays on disk until this one is whole -- a learner killed
+        # mid-save restores a checkpoint holding every chunk it has reported durable.
+        last = self.mngr.latest_step()
+        self.mngr.save(0 if last is None else last + 1,
+                       args=ocp.args.StandardSave(self.full_state()), force=True)
         self.mngr.wait_until_finished()
         self.durable = self.acked.copy()
 

@@ -3,6 +3,11 @@ by the part of Alg. 1 each kernel belongs to (plan / env / replay / learn / othe
 
     python -m experiments.profile_step --seeds 3 --out prof.txt        # on a GPU
     python -m experiments.profile_step --preset tiny --seeds 1 --chunk 5  # on CPU, a smoke run
+    python -m experiments.profile_step --static --seeds 3   # no run: instructions per part
+
+``--static`` compiles only and counts the program's top-level instructions (kernels, outside
+fusions) by part: on a GPU backend about the kernels launched per env step (the chunk's loop body
+is one step), on CPU a proxy for how the step splits into launches.
 
 Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
@@ -26,6 +31,7 @@ import jax
 
 from experiments.bench_step import add_model_flags, build, sized, with_model_flags
 from gcgjax import presets, variants
+from gcgjax.loop import Trainer, seed_keys
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?op_name=\"([^\"]*)\"")
@@ -38,6 +44,34 @@ def scope_map(hlo_text: str) -> dict[str, str]:
         m = _INSTR.match(line)
         if m:
             out.setdefault(m.group(1), m.group(2))
+    return out
+
+
+_NO_KERNEL = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast", "copy-start",
+              "copy-done", "after-all", "partition-id", "replica-id"}
+# name = SHAPE opcode(...): the opcode is the first lower-case word before "(" (tuple shapes hold
+# spaces and parentheses, but no such word).
+_TOP = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=.*?\s([a-z][\w\-]*)\(")
+
+
+def static_counts(hlo_text: str) -> collections.Counter:
+    """Instructions that run as their own kernel (fusions, dots, copies, custom calls ...), by
+    part of Alg. 1. Skipped: tuples, parameters and the like, and the insides of computations
+    that run inside another instruction (fusions' ``calls=``, reducers' ``to_apply=``)."""
+    inner = set(re.findall(r"(?:calls|to_apply)=%?([\w.\-]+)", hlo_text))
+    for group in re.findall(r"calls=\{([^}]*)\}", hlo_text):
+        inner.update(n.strip().lstrip("%") for n in group.split(","))
+    out, skip = collections.Counter(), False
+    for line in hlo_text.splitlines():
+        if line and not line[0].isspace():  # a computation's header: "[ENTRY] %name (...) -> ..."
+            words = line.replace("ENTRY", "").split()
+            skip = bool(words) and words[0].lstrip("%") in inner
+            continue
+        m = _TOP.match(line)
+        if skip or not m or m.group(1) in _NO_KERNEL:
+            continue
+        nm = re.search(r'op_name="([^"]*)"', line)
+        out[part_of(nm.group(1)) if nm else "other"] += 1
     return out
 
 
@@ -112,9 +146,25 @@ def main(argv=None) -> None:
     ap.add_argument("--chunk", type=int, default=20)
     add_model_flags(ap)
     ap.add_argument("--out", default=None, help="also write the summary to this file")
+    ap.add_argument("--static", action="store_true",
+                    help="compile only: count the step's top-level instructions by part")
     a = ap.parse_args(argv)
     cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
                 a.chunk)
+    if a.static:
+        tr = Trainer(cfg)
+        carry = jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds)))
+        hlo = jax.jit(jax.vmap(lambda c: tr.run_chunk(c, a.chunk))).lower(carry).compile()
+        n = static_counts(hlo.as_text())
+        text = (f"device: {jax.devices()[0].device_kind}, {a.variant}, preset {a.preset}, seeds "
+                f"{a.seeds}: top-level instructions of the compiled chunk (loop body = one step) "
+                f"by part: " + ", ".join(f"{p} {c}" for p, c in n.most_common())
+                + f"; total {sum(n.values())}")
+        print(text, flush=True)
+        if a.out:
+            with open(a.out, "w") as f:
+                f.write(text + "\n")
+        return
     compiled, carry, _ = build(cfg, a.seeds, a.chunk)
     carry, logs = compiled(carry)
     jax.block_until_ready(logs)

@@ -1,5 +1,7 @@
 """The profile summary's bookkeeping (experiments/profile_step.py) on hand-made traces."""
-from experiments.profile_step import busy_us, part_of, scope_map, summarize
+import re
+
+from experiments.profile_step import busy_us, main, part_of, scope_map, static_counts, summarize
 
 
 def test_busy_time_counts_overlapping_kernels_once():
@@ -37,3 +39,37 @@ def test_summary_sums_device_kernels_by_part():
     assert "device busy 20.0 µs" in head and "span 25.0 µs" in head and "1 kernels" in head
     rows = {l.split()[0]: float(l.split()[1]) for l in text.splitlines()[2:4]}
     assert rows == {"plan": 15.0, "learn": 5.0}  # the host event is not device time
+
+
+def test_static_count_skips_what_runs_inside_another_instruction():
+    hlo = "\n".join([
+        "%fused_computation.3 (p: f32[4]) -> f32[4] {",
+        '  %m = f32[4] multiply(%p, %p), metadata={op_name="jit(f)/while/body/learn/mul"}',
+        "}",
+        "%region_0.1 (a: f32[], b: f32[]) -> f32[] {",
+        '  ROOT %add.1 = f32[] add(%a, %b), metadata={op_name="jit(f)/while/body/learn/add"}',
+        "}",
+        "%body.7 (c: (f32[4], s32[])) -> (f32[4], s32[]) {",
+        "  %c = (f32[4], s32[]) parameter(0)",
+        '  %g = f32[4] get-tuple-element(%c), index=0',
+        '  %fusion.1 = (f32[4], f32[4]) fusion(%g), kind=kLoop, calls=%fused_computation.3, '
+        'metadata={op_name="jit(f)/while/body/learn/mul"}',
+        '  %r = f32[] reduce(%g, %z), to_apply=%region_0.1, metadata={op_name="jit(f)/while/body/plan/reduce_sum"}',
+        '  %d = f32[4,4] dot(%g, %g), metadata={op_name="jit(f)/while/body/env/dot"}',
+        "  ROOT %t = (f32[4], s32[]) tuple(%g, %i)",
+        "}",
+        "ENTRY %main.9 (x: f32[4]) -> f32[4] {",
+        '  %w = (f32[4], s32[]) while(%x), condition=%cond.2, body=%body.7',
+        "}",
+    ])
+    n = static_counts(hlo)
+    # The tuple-shaped fusion counts once; its insides, the reducer's add, tuples and
+    # parameters do not; the while itself has no op_name.
+    assert n == {"learn": 1, "plan": 1, "env": 1, "other": 1}
+
+
+def test_static_count_of_a_compiled_step_has_every_part(capsys):
+    main(["--static", "--preset", "tiny", "--seeds", "1", "--chunk", "2"])
+    out = capsys.readouterr().out
+    counts = dict(re.findall(r"(plan|env|learn|replay) (\d+)", out))
+    assert set(counts) >= {"plan", "env", "learn", "replay"} and int(counts["learn"]) > 10

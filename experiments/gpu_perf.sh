@@ -3,6 +3,7 @@
 #   bash experiments/gpu_perf.sh go [MIN]; ... collect   # two calls back to back: options timed,
 #                                                         # then the CLI 3-seed run, baseline, profile
 #   bash experiments/gpu_perf.sh one                      # one call: options, profile, baseline
+#   bash experiments/gpu_perf.sh one1; ... one2           # the same as two calls back to back
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
@@ -70,18 +71,24 @@ if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CL
     > runs/train.log 2>&1; echo \$? > runs/train.done" >/dev/null 2>&1 < /dev/null &
   sleep 20; tail -5 runs/train.log
 fi
-if [ "$phase" = one ]; then  # one call, most important first: options timed, profile, baseline
+# "one" = one1 then one2 in one call; on a machine that may be taken back, two calls back to back
+# (one1 keeps its figures in runs/, which stays on a warm machine, for one2 to pick the best).
+if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the options, the baseline tree
   timeout 70 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
   bench xla-3 110 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
   bench pk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
+  if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  mkdir -p runs; cp "$OUT"/check_fused.txt "$OUT"/bench.txt runs/
+fi
+if [ "$phase" = one ] || [ "$phase" = one2 ]; then  # bf16, the profile of the best, CUDA graphs
+  [ "$phase" = one2 ] && cp runs/check_fused.txt runs/bench.txt "$OUT/" 2>/dev/null
   bench pbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
     --lstm-kernel pallas --planner-dtype bfloat16
   best=$(best_flags); echo "best: $best" | tee -a "$OUT/bench.txt"
   timeout 65 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_best.txt" \
     $(echo "$best" | sed 's/--model\./--/g') 2>&1 | grep -v -i "import warp\|import mujoco_warp"
   bench lstmk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
-  if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   bench cb-3 70 "$CB" -- --seeds 3 --repeats 3 --chunk 50 $(echo "$best" | sed 's/--model\./--/g')
 fi
 if [ "$phase" = collect ]; then  # call 2 of 2: wait for the CLI run, then baseline and profile

@@ -13,7 +13,9 @@ Each device event of the trace names its HLO instruction (``hlo_op``); the compi
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
 of ``Trainer.step`` (``plan``, ``env``, ``replay``, ``learn``). Prints, per env step: device busy
 time by part, the number of kernels, the wall time, and the top instructions. A benchmark aid,
-not a test.
+not a test. Command buffers are turned off for the trace (``--keep-command-buffers`` keeps them):
+kernels then launch one by one, so the wall time is longer than the step's; the device busy time
+is the figure to compare.
 """
 from __future__ import annotations
 
@@ -148,7 +150,17 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default=None, help="also write the summary to this file")
     ap.add_argument("--static", action="store_true",
                     help="compile only: count the step's top-level instructions by part")
+    ap.add_argument("--keep-command-buffers", action="store_true",
+                    help="profile with XLA's command buffers (CUDA graphs) as configured; by "
+                         "default they are turned off, since a trace sees a graph as one event")
     a = ap.parse_args(argv)
+    if not (a.keep_command_buffers or a.static):
+        # jax 0.11 on GPU runs most of the step as a few CUDA graphs, which a trace shows as
+        # single "command_buffer" events with no scope: the per-part split needs them off.
+        # (XLA_FLAGS is read when the backend starts, which is after this point.)
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "xla_gpu_enable_command_buffer" not in flags:
+            os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_enable_command_buffer=").strip()
     cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
                 a.chunk)
     if a.static:

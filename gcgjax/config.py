@@ -58,13 +58,14 @@ class ModelConfig:
     (gcgjax/fused.py: the H steps stay on chip), "xla" = array ops (``Graph.predict``), "auto" =
     pallas on a GPU where the kernel supports the model's shapes, else xla. Same function; the
     kernel's rounding differs (its products are TF32 on GPU unless precision is "highest").
-    Default xla: on an H200 the kernel (128-sequence blocks) planned 1.6x slower than the array
-    ops (experiments/results/README.md); other launch shapes are not measured yet."""
+    Default xla: in f32 the kernel plans slower than the array ops (H100, 32-sequence blocks:
+    2.38 vs 1.68 ms for 6 plans; experiments/results/README.md); with planner_dtype bfloat16 it is
+    the fastest planner measured (1.30 ms) and agrees with f32 (100% same best sequence)."""
     lstm_kernel: Literal["auto", "pallas", "xla"] = "xla"
     """How the update runs the MI-LSTM unroll's two sequential loops (forward; the backward's):
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),
-    "auto" = pallas on a GPU. Same function, rounding aside. Default xla until the kernel is
-    measured on a GPU (it is tested on CPU in interpret mode only)."""
+    "auto" = pallas on a GPU. Same function, rounding aside. Default xla: at batch 32 the kernels
+    are slower (H100, 3 seeds: 4.20 vs 3.61 ms a step; one SM runs each 16-step chain)."""
     planner_dtype: Literal["float32", "bfloat16"] = "float32"
     """The planner's rollout arithmetic: "bfloat16" = the graph's weights and the big K x H
     intermediates (action branch, W x, hidden states) in bf16, products accumulated in f32, the

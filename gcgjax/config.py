@@ -72,6 +72,17 @@ class ModelConfig:
     bf16 tensor-core products, everything else on chip in f32), outputs back in f32;
     "float32" = as the updates. Training is always f32. A speed knob whose agreement with f32 is
     measured (``experiments/check_fused.py``: same first action, J's rank correlation)."""
+    planner_inputs: Literal["direct", "table"] = "direct"
+    """How the planner's rollout computes the LSTM inputs W x(a) of its K x H actions: "direct" =
+    the action branch and W as GEMMs over all of them (as the updates); "table" = for a scalar
+    action the branch + W is a continuous piecewise-affine function of a, tabulated exactly once
+    per plan (its kinks in [-1, 1], slope and intercept per piece: ``gcgjax.action_table``), then
+    a binary search and one multiply-add per (sequence, step). Same function, rounding aside
+    (the table is true f32; "direct" rounds at ``matmul_precision``); ~25x fewer FLOPs (K=4096,
+    H=16, 2 cars) and no [H, B, K, 128] intermediate. Array ops only (the fused kernel computes
+    its own inputs); other action branches (action_dim > 1, too many kinks) use "direct". With
+    bf16 planning the table is built in f32 and W x stored in bf16. Training and anything that
+    needs gradients always use the direct path."""
     matmul_precision: Literal["default", "high", "highest"] = "high"
     """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
     no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores
@@ -332,6 +343,8 @@ def _check(c: Config) -> None:
             _fail(f"model.{name}", f"must be auto|pallas|xla, got {getattr(m, name)!r}")
     if m.planner_dtype not in ("float32", "bfloat16"):
         _fail("model.planner_dtype", f"must be float32|bfloat16, got {m.planner_dtype!r}")
+    if m.planner_inputs not in ("direct", "table"):
+        _fail("model.planner_inputs", f"must be direct|table, got {m.planner_inputs!r}")
     if m.lstm_squash not in ("tanh", "none"):
         _fail("model.lstm_squash", f"must be 'tanh' or 'none', got {m.lstm_squash!r}")
     if m.matmul_precision not in ("default", "high", "highest"):

@@ -23,7 +23,9 @@ more kernels, but no [H, B, K, 4u] intermediate — maybe better for big K: meas
 recurrence has a hand-written backward (``mi_lstm_unroll``: per step one fused op + one GEMM;
 the weight gradients as one GEMM/reduction over all steps); convolutions are patch extraction +
 one einsum (a batched GEMM under a seed vmap, where a ``lax.conv`` would become a slow grouped
-convolution: 5.7x slower vmapped updates on CPU).
+convolution: 5.7x slower vmapped updates on CPU). With ``planner_inputs="table"`` the planner's
+rollout reads W x of its scalar actions from an exact piecewise-affine table
+(``gcgjax.action_table``) instead of running the action branch and W over all K*H actions.
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gcgjax import fused, lanes
+from gcgjax import action_table, fused, lanes
 from gcgjax.config import Config, ModelConfig
 
 _PRECISION = {"default": jax.lax.Precision.DEFAULT, "high": jax.lax.Precision.HIGH,
@@ -320,14 +322,20 @@ class GCGNet(nn.Module):
         """z: f32[B, 2u]; actions: f32[B, K, H, A] -> out f32[B, K, H]."""
         return combine(self.cfg, *self.heads(z, actions))
 
-    def heads(self, z: jax.Array, actions: jax.Array) -> tuple[jax.Array, jax.Array | None]:
-        """The raw per-step heads (y, v) f32[B, K, H] (v: value models only, else None)."""
+    def heads(self, z: jax.Array, actions: jax.Array,
+              wx: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
+        """The raw per-step heads (y, v) f32[B, K, H] (v: value models only, else None).
+
+        wx: the LSTM inputs W x f32[H, B, K, 4u] of ``actions`` computed elsewhere (the planner's
+        ``action_table``), or None: the action branch and W run here."""
         b, k, horizon, _ = actions.shape
         u = self.cfg.model.lstm_units
         c0 = jnp.broadcast_to(z[:, None, :u], (b, k, u))
         h0 = jnp.broadcast_to(z[:, None, u:], (b, k, u))
         acts = jnp.moveaxis(actions, 2, 0)                   # [H, B, K, A] time-major
-        if self.cfg.model.lstm_inputs == "precompute":       # all steps in one GEMM each
+        if wx is not None:
+            hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
+        elif self.cfg.model.lstm_inputs == "precompute":     # all steps in one GEMM each
             wx = self.lstm.project(self.action_fc(acts))     # [H, B, K, 4u]
             hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
         else:
@@ -413,18 +421,31 @@ class Graph:
         return kernel_on(self.cfg.model.planner_kernel) and fused.supported(
             lanes.static(self.cfg), num_sequences)
 
+    def uses_table(self) -> bool:
+        """Whether ``rollout``'s array ops take the LSTM inputs from ``gcgjax.action_table``
+        (``model.planner_inputs``; where the fused kernel runs, it computes them itself)."""
+        m = self.cfg.model
+        return m.planner_inputs == "table" and action_table.supported(m.action_dim, m.action_fc)
+
     def rollout(self, params: dict, z: jax.Array, actions: jax.Array) -> jax.Array:
         """``predict`` without gradient, for the planner: f32[B, 2u], f32[B, K, H, A] -> f32[B, K, H].
 
-        Runs the fused kernel (gcgjax.fused) where ``uses_kernel``, else ``predict``."""
+        Runs the fused kernel (gcgjax.fused) where ``uses_kernel``, else ``predict`` (with the LSTM
+        inputs from the action table where ``uses_table``)."""
         m = self.cfg.model
         bf16 = m.planner_dtype == "bfloat16"
         if not self.uses_kernel(actions.shape[1]):
+            wx = None
+            if self.uses_table():  # built from the f32 params, also for bf16 planning
+                q = params["params"]
+                table = action_table.build(q["action_fc"], q["lstm"]["W"])
+                wx = action_table.apply(table, jnp.moveaxis(actions, 2, 0))  # [H, B, K, 4u]
             if not bf16:
-                return self.predict(params, z, actions)
+                return combine(self.cfg, *self.net.apply(params, z, actions, wx,
+                                                         method=GCGNet.heads))
             low = lambda x: x.astype(jnp.bfloat16) if jnp.issubdtype(x.dtype, jnp.floating) else x
             y, v = self.net.apply(jax.tree.map(low, params), low(z), low(actions),
-                                  method=GCGNet.heads)
+                                  None if wx is None else low(wx), method=GCGNet.heads)
             f32 = lambda x: None if x is None else x.astype(jnp.float32)
             return combine(self.cfg, f32(y), f32(v))  # D5's cumulative sum in f32
         y, v = fused.rollout_heads(lanes.static(self.cfg), params, z, actions,

@@ -52,6 +52,7 @@ def test_derived_sizes():
     (dict(output="value", loss="mse", bootstrap=True, horizon=4, target_horizon=5),
      "`target_horizon`"),
     (dict(model=ModelConfig(lstm_squash="relu")), "`model.lstm_squash`"),
+    (dict(model=ModelConfig(planner_inputs="lut")), "`model.planner_inputs`"),
     (dict(optim=OptimConfig(clip="layer")), "`optim.clip`"),
     (dict(optim=OptimConfig(decay_on="biases")), "`optim.decay_on`"),
 ])

@@ -35,7 +35,8 @@ def sized(cfg, env: str, chunk: int):
 
 
 MODEL_FLAGS = {"lstm_inputs": ("precompute", "per_step"), "planner_kernel": ("auto", "pallas", "xla"),
-               "lstm_kernel": ("auto", "pallas", "xla"), "planner_dtype": ("float32", "bfloat16")}
+               "lstm_kernel": ("auto", "pallas", "xla"), "planner_dtype": ("float32", "bfloat16"),
+               "planner_inputs": ("direct", "table")}
 """The model's speed knobs a benchmark may override (``--planner-kernel`` ...)."""
 
 
@@ -130,7 +131,8 @@ def main(argv=None) -> None:
                          lstm_inputs=cfg.model.lstm_inputs,
                          planner_kernel=getattr(cfg.model, "planner_kernel", "xla"),
                          lstm_kernel=getattr(cfg.model, "lstm_kernel", "xla"),
-                         planner_dtype=getattr(cfg.model, "planner_dtype", "float32"))
+                         planner_dtype=getattr(cfg.model, "planner_dtype", "float32"),
+                         planner_inputs=getattr(cfg.model, "planner_inputs", "direct"))
                 print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {r['step_ms']:>9.3f} "
                       f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "
                       f"{r['compile_s']:>10.1f}", flush=True)

@@ -1,4 +1,5 @@
-"""The fused planner kernel and bf16 planning against the f32 array-op graph: agreement and speed.
+"""The fused planner kernel, bf16 planning and the action table against the f32 array-op graph:
+agreement and speed.
 
     python -m experiments.check_fused [--seeds 3] [--samples 4096] [--obs 64]
 
@@ -41,9 +42,10 @@ def _ranks(x):
     return np.argsort(np.argsort(x, axis=-1), axis=-1).astype(np.float64)
 
 
-CANDIDATES = {  # name: (planner_kernel, planner_dtype); "xla" is the reference
-    "xla": ("xla", "float32"), "pallas": ("pallas", "float32"),
-    "xla_bf16": ("xla", "bfloat16"), "pallas_bf16": ("pallas", "bfloat16")}
+CANDIDATES = {  # name: (planner_kernel, planner_dtype, planner_inputs); "xla" is the reference
+    "xla": ("xla", "float32", "direct"), "pallas": ("pallas", "float32", "direct"),
+    "xla_bf16": ("xla", "bfloat16", "direct"), "pallas_bf16": ("pallas", "bfloat16", "direct"),
+    "xla_table": ("xla", "float32", "table")}
 
 
 def agreement(j: np.ndarray, j_ref: np.ndarray) -> tuple[float, float, float]:
@@ -72,7 +74,8 @@ def main(argv=None) -> None:
     names = ["xla"] + [n for n in a.candidates if n != "xla"]
     cfgs = {n: dataclasses.replace(
         base, model=dataclasses.replace(base.model, planner_kernel=CANDIDATES[n][0],
-                                        planner_dtype=CANDIDATES[n][1]),
+                                        planner_dtype=CANDIDATES[n][1],
+                                        planner_inputs=CANDIDATES[n][2]),
         planner=dataclasses.replace(base.planner, num_samples=a.samples)) for n in names}
     g = {k: Graph(c) for k, c in cfgs.items()}
     params = g["xla"].init(jax.random.key(0))
@@ -90,7 +93,8 @@ def main(argv=None) -> None:
           f"along a driven path; each candidate against xla (f32 array ops)")
     for k in names[1:]:
         same, rmin, rmean = agreement(j[k], j["xla"])
-        print(f"{k:<12} uses kernel {g[k].uses_kernel(a.samples)!s:<5} max |out - out_xla| = "
+        print(f"{k:<12} uses kernel {g[k].uses_kernel(a.samples)!s:<5} table "
+              f"{g[k].uses_table()!s:<5} max |out - out_xla| = "
               f"{np.abs(out[k] - out['xla']).max():.3e} (max |out| {np.abs(out['xla']).max():.3f});"
               f" same best sequence {100 * same:.1f}%; J rank correlation min {rmin:.6f} mean "
               f"{rmean:.6f}", flush=True)

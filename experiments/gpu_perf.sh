@@ -53,7 +53,8 @@ rows = [r for r in rows if r.get("planner_dtype", "float32") == "float32" or bf1
 b = min(rows, key=lambda r: r["step_ms"]) if rows else {}
 print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.lstm-kernel={b.get('lstm_kernel', 'xla')} "
-      f"--model.planner-dtype={b.get('planner_dtype', 'float32')}")
+      f"--model.planner-dtype={b.get('planner_dtype', 'float32')} "
+      f"--model.planner-inputs={b.get('planner_inputs', 'direct')}")
 PY
 }
 if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CLI run in background
@@ -74,11 +75,12 @@ fi
 # "one" = one1 then one2 in one call; on a machine that may be taken back, two calls back to back
 # (one1 keeps its figures in runs/, which stays on a warm machine, for one2 to pick the best).
 if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the options, the baseline tree
-  timeout 70 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
+  timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
   bench xla-3 110 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
   bench pk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
   if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
   mkdir -p runs; cp "$OUT"/check_fused.txt "$OUT"/bench.txt runs/
 fi
 if [ "$phase" = one ] || [ "$phase" = one2 ]; then  # bf16, the profile of the best, CUDA graphs

@@ -157,7 +157,7 @@ def main(argv=None) -> None:
         hlo = jax.jit(jax.vmap(lambda c: tr.run_chunk(c, a.chunk))).lower(carry).compile()
         n = static_counts(hlo.as_text())
         text = (f"device: {jax.devices()[0].device_kind}, {a.variant}, preset {a.preset}, seeds "
-                f"{a.seeds}: top-level instructions of the compiled chunk (loop body = one step) "
+                f"{a.seeds}, planner_inputs {cfg.model.planner_inputs}: top-level instructions of the compiled chunk (loop body = one step) "
                 f"by part: " + ", ".join(f"{p} {c}" for p, c in n.most_common())
                 + f"; total {sum(n.values())}")
         print(text, flush=True)
@@ -181,7 +181,7 @@ def main(argv=None) -> None:
     head = (f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}, variant {a.variant}, "
             f"preset {a.preset}, seeds {a.seeds}, chunk {a.chunk}, planner_kernel "
             f"{cfg.model.planner_kernel}, lstm_kernel {cfg.model.lstm_kernel}, planner_dtype "
-            f"{cfg.model.planner_dtype}")
+            f"{cfg.model.planner_dtype}, planner_inputs {cfg.model.planner_inputs}")
     text = head + "\n" + summarize(trace, scope_map(compiled.as_text()), a.chunk, wall)
     print(text, flush=True)
     if a.out:

@@ -59,30 +59,31 @@ def _layers(action_fc: Mapping) -> list[tuple[jax.Array, jax.Array]]:
     return [(f32(action_fc[n]["kernel"]), f32(action_fc[n]["bias"])) for n in names]
 
 
-def _pieces(breaks: jax.Array, lo: float, hi: float) -> tuple[jax.Array, jax.Array]:
-    """The pieces' (left, right) ends f32[P] between lo, the breaks and hi."""
+def _midpoints(breaks: jax.Array, lo: float, hi: float):
+    """The pieces' (left, right) ends and midpoints f32[P], between lo, the breaks and hi."""
     edges = jnp.concatenate([jnp.full((1,), lo, jnp.float32), breaks,
                              jnp.full((1,), hi, jnp.float32)])
-    return edges[:-1], edges[1:]
+    left, right = edges[:-1], edges[1:]
+    return left, right, 0.5 * (left + right)
 
 
-def _affine(layers, left: jax.Array, right: jax.Array) -> jax.Array:
-    """(slope, intercept) f32[2, P, w] of the layers' output on each piece: the input a is
-    (1, 0); each layer's ReLU mask is read at the piece's midpoint, where no unit changes sign
-    strictly inside a piece of a complete set of kinks."""
-    mid = 0.5 * (left + right)
-    m = jnp.stack([jnp.ones_like(mid), jnp.zeros_like(mid)])[..., None]  # a = 1 * a + 0
+def _tangent(layers, mid: jax.Array) -> jax.Array:
+    """(slope, value) f32[2, P, w] of the layers' output at the midpoints mid f32[P]: the ReLU
+    masks read there hold on the whole piece (no unit changes sign strictly inside a piece of a
+    complete set of kinks). The value, not an intercept, is carried: it is continuous in the
+    masks, so where a piece is a few ulps wide and a unit's sign at its midpoint is rounding,
+    either choice gives the piece's map (value + slope * (a - mid)) to a few ulps."""
+    m = jnp.stack([jnp.ones_like(mid), mid])[..., None]  # d a / d a = 1, a = mid
     for w, b in layers:
         m = _dense(m, w, b)
-        on = mid[:, None] * m[0] + m[1] > 0
-        m = jnp.where(on, m, 0.0)
+        m = jnp.where(m[1] > 0, m, 0.0)
     return m
 
 
 def _dense(m: jax.Array, w: jax.Array, b: jax.Array) -> jax.Array:
-    """Slope and intercept of a Dense layer's pre-activation: (s W, c W + b)."""
-    m = jnp.einsum("spd,dw->spw", m, w, precision=_HI)
-    return m.at[1].add(b)
+    """(slope, value) of a Dense layer's pre-activation from its input's: (s w, v w + b)."""
+    bias = jnp.stack([jnp.zeros_like(b), b])[:, None]  # the slope gets none
+    return jnp.einsum("spd,dw->spw", m, w, precision=_HI) + bias
 
 
 def build(action_fc: Mapping, w: jax.Array, lo: float = ACTION_RANGE[0],
@@ -96,17 +97,18 @@ def build(action_fc: Mapping, w: jax.Array, lo: float = ACTION_RANGE[0],
     layers = _layers(action_fc)
     breaks = jnp.zeros((0,), jnp.float32)
     for i, (wi, bi) in enumerate(layers):
-        left, right = _pieces(breaks, lo, hi)
-        s, c = _dense(_affine(layers[:i], left, right), wi, bi)  # pre-activations, [P, w_i]
+        left, right, mid = _midpoints(breaks, lo, hi)
+        s, v = _dense(_tangent(layers[:i], mid), wi, bi)  # layer i's pre-activations, [P, w_i]
         nonflat = s != 0
-        root = -c / jnp.where(nonflat, s, 1.0)
+        root = mid[:, None] - v / jnp.where(nonflat, s, 1.0)  # its zero on the piece's line
         inside = nonflat & (root > left[:, None]) & (root < right[:, None])
         # A missing kink is hi: pieces [hi, hi] come after every real one and are never looked up
         # (``apply`` takes the first piece whose right end is >= a).
         breaks = jnp.sort(jnp.concatenate([breaks, jnp.where(inside, root, hi).ravel()]))
-    s, c = _affine(layers, *_pieces(breaks, lo, hi))
-    wt = jnp.asarray(w, jnp.float32)
-    return Table(breaks, jnp.dot(s, wt, precision=_HI), jnp.dot(c, wt, precision=_HI))
+    _, _, mid = _midpoints(breaks, lo, hi)
+    sv = jnp.einsum("spd,dg->spg", _tangent(layers, mid), jnp.asarray(w, jnp.float32),
+                    precision=_HI)
+    return Table(breaks, sv[0], sv[1] - mid[:, None] * sv[0])
 
 
 def apply(table: Table, a: jax.Array, lo: float = ACTION_RANGE[0],
@@ -115,5 +117,18 @@ def apply(table: Table, a: jax.Array, lo: float = ACTION_RANGE[0],
     # The table holds the kinks inside [lo, hi] only, so outside it the last piece's map would be
     # extrapolated past kinks it does not know: clip (a no-op for the planner's actions).
     a = jnp.clip(a[..., 0].astype(jnp.float32), lo, hi)
-    p = jnp.searchsorted(table.breaks, a, side="left", method="scan_unrolled")
+    p = _count_below(table.breaks, a, hi)
     return a[..., None] * table.slope[p] + table.intercept[p]
+
+
+def _count_below(breaks: jax.Array, a: jax.Array, hi: float) -> jax.Array:
+    """How many breaks are < a (the piece of a), i32 like a: a branchless binary search, one
+    compare-and-select per halving of the breaks padded to 2^k - 1 with hi (never < a) —
+    elementwise, so it fuses into the consumer (jnp.searchsorted's general form does more)."""
+    k = max(breaks.shape[0], 1).bit_length()  # 2^k - 1 >= n
+    padded = jnp.concatenate([breaks, jnp.full((2 ** k - 1 - breaks.shape[0],), hi, breaks.dtype)])
+    p = jnp.zeros(a.shape, jnp.int32)
+    for j in reversed(range(k)):  # invariant: padded[p - 1] < a (or p = 0), count < p + 2^(j+1)
+        step = 2 ** j
+        p = jnp.where(padded[p + step - 1] < a, p + step, p)
+    return p

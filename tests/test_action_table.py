@@ -150,3 +150,17 @@ def test_other_action_branches_use_the_direct_path():
     assert Graph(cfg).uses_table()
     assert not Graph(two).uses_table() and not Graph(deep).uses_table()
     assert action_table.num_breaks((16, 128)) == 16 + 17 * 128
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 8, 100])
+def test_piece_search_counts_like_numpy(n):
+    """The branchless search equals np.searchsorted(side='left') on sorted breaks padded with hi,
+    duplicates included, for actions on and between them."""
+    rng = np.random.default_rng(n)
+    breaks = np.sort(np.concatenate([rng.uniform(-1, 1, n // 2),
+                                     np.full(n - n // 2, 1.0)])).astype(np.float32)
+    if n > 4:
+        breaks[1] = breaks[2]  # a zero-width piece
+    a = np.concatenate([rng.uniform(-1, 1, 500), breaks, [-1.0, 1.0]]).astype(np.float32)
+    got = np.asarray(action_table._count_below(jnp.asarray(breaks), jnp.asarray(a), 1.0))
+    np.testing.assert_array_equal(got, np.searchsorted(breaks, a, side="left"))

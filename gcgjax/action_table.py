@@ -122,9 +122,10 @@ def apply(table: Table, a: jax.Array, lo: float = ACTION_RANGE[0],
 
 
 def _count_below(breaks: jax.Array, a: jax.Array, hi: float) -> jax.Array:
-    """How many breaks are < a (the piece of a), i32 like a: a branchless binary search, one
-    compare-and-select per halving of the breaks padded to 2^k - 1 with hi (never < a) —
-    elementwise, so it fuses into the consumer (jnp.searchsorted's general form does more)."""
+    """How many breaks are < a, i32 of a's shape (= searchsorted side="left": a's piece). A
+    branchless binary search over the breaks padded to 2^k - 1 with hi (never < a): k
+    compare-and-selects with gathers from the small breaks array, elementwise, so XLA may fuse
+    it into its consumer (jnp.searchsorted's general unrolled form does more per step)."""
     k = max(breaks.shape[0], 1).bit_length()  # 2^k - 1 >= n
     padded = jnp.concatenate([breaks, jnp.full((2 ** k - 1 - breaks.shape[0],), hi, breaks.dtype)])
     p = jnp.zeros(a.shape, jnp.int32)

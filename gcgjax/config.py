@@ -78,8 +78,9 @@ class ModelConfig:
     action the branch + W is a continuous piecewise-affine function of a, tabulated exactly once
     per plan (its kinks in [-1, 1], slope and intercept per piece: ``gcgjax.action_table``), then
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside
-    (the table is true f32; "direct" rounds at ``matmul_precision``); ~25x fewer FLOPs (K=4096,
-    H=16, 2 cars) and no [H, B, K, 128] intermediate. Array ops only (the fused kernel computes
+    (the table is true f32; "direct" rounds at ``matmul_precision``); ~13x fewer FLOPs for one
+    observation at K=4096, H=16 (the table's build dominates: more for more cars per plan) and
+    no [H, B, K, 128] intermediate. Array ops only (the fused kernel computes
     its own inputs); other action branches (action_dim > 1, too many kinks) use "direct". With
     bf16 planning the table is built in f32 and W x stored in bf16. Training and anything that
     needs gradients always use the direct path."""

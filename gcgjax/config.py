@@ -81,10 +81,11 @@ class ModelConfig:
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside
     (the table is true f32; "direct" rounds at ``matmul_precision``); ~13x fewer FLOPs for one
     observation at K=4096, H=16 (the table's build dominates: more for more cars per plan) and
-    no [H, B, K, 128] intermediate. Array ops only (the fused kernel computes its own inputs);
-    other action branches (action_dim > 1, too many kinks) use "direct". With bf16 planning the
-    table is built in f32 and W x stored in bf16. Training and anything that needs gradients
-    always use the direct path."""
+    no [H, B, K, 128] or [H, B, K, 4u] intermediate (looked up step by step, so each step's
+    lookup fuses into its gate arithmetic). Array ops only (the fused kernel computes its own
+    inputs); other action branches (action_dim > 1, too many kinks) use "direct". With bf16
+    planning the table is built in f32 and each step's W x rounded to bf16. Training and anything
+    that needs gradients always use the direct path. Not timed on a GPU yet."""
     matmul_precision: Literal["default", "high", "highest"] = "high"
     """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
     no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores

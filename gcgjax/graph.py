@@ -323,18 +323,25 @@ class GCGNet(nn.Module):
         return combine(self.cfg, *self.heads(z, actions))
 
     def heads(self, z: jax.Array, actions: jax.Array,
-              wx: jax.Array | None = None) -> tuple[jax.Array, jax.Array | None]:
+              table: action_table.Table | None = None) -> tuple[jax.Array, jax.Array | None]:
         """The raw per-step heads (y, v) f32[B, K, H] (v: value models only, else None).
 
-        wx: the LSTM inputs W x f32[H, B, K, 4u] of ``actions`` computed elsewhere (the planner's
-        ``action_table``), or None: the action branch and W run here."""
+        table: the planner's ``action_table`` of this network's action branch and W, or None
+        (the branch and W run here)."""
         b, k, horizon, _ = actions.shape
         u = self.cfg.model.lstm_units
         c0 = jnp.broadcast_to(z[:, None, :u], (b, k, u))
         h0 = jnp.broadcast_to(z[:, None, u:], (b, k, u))
         acts = jnp.moveaxis(actions, 2, 0)                   # [H, B, K, A] time-major
-        if wx is not None:
-            hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
+        if table is not None:
+            # Looked up step by step: each step's lookup has that step's gate arithmetic as its
+            # only consumer, so it can fuse there and W x never goes to memory whole.
+            c, h, hs = c0, h0, []
+            for t in range(horizon):
+                wx_t = action_table.apply(table, acts[t]).astype(acts.dtype)
+                c, h = self.lstm(c, h, wx_t)
+                hs.append(h)
+            hs = jnp.stack(hs)                               # [H, B, K, u]
         elif self.cfg.model.lstm_inputs == "precompute":     # all steps in one GEMM each
             wx = self.lstm.project(self.action_fc(acts))     # [H, B, K, 4u]
             hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
@@ -435,17 +442,16 @@ class Graph:
         m = self.cfg.model
         bf16 = m.planner_dtype == "bfloat16"
         if not self.uses_kernel(actions.shape[1]):
-            wx = None
+            table = None
             if self.uses_table():  # built from the f32 params, also for bf16 planning
                 q = params["params"]
                 table = action_table.build(q["action_fc"], q["lstm"]["W"])
-                wx = action_table.apply(table, jnp.moveaxis(actions, 2, 0))  # [H, B, K, 4u]
             if not bf16:
-                return combine(self.cfg, *self.net.apply(params, z, actions, wx,
+                return combine(self.cfg, *self.net.apply(params, z, actions, table,
                                                          method=GCGNet.heads))
             low = lambda x: x.astype(jnp.bfloat16) if jnp.issubdtype(x.dtype, jnp.floating) else x
-            y, v = self.net.apply(jax.tree.map(low, params), low(z), low(actions),
-                                  None if wx is None else low(wx), method=GCGNet.heads)
+            y, v = self.net.apply(jax.tree.map(low, params), low(z), low(actions), table,
+                                  method=GCGNet.heads)
             f32 = lambda x: None if x is None else x.astype(jnp.float32)
             return combine(self.cfg, f32(y), f32(v))  # D5's cumulative sum in f32
         y, v = fused.rollout_heads(lanes.static(self.cfg), params, z, actions,

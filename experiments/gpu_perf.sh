@@ -74,24 +74,26 @@ if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CL
 fi
 # "one" = one1 then one2 in one call; on a machine that may be taken back, two calls back to back
 # (one1 keeps its figures in runs/, which stays on a warm machine, for one2 to pick the best).
-if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the options, the baseline tree
+if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the untimed options, the baseline
+  # Timed on an H100 at ac0f0de already (experiments/results/README.md): both Pallas kernels,
+  # the LSTM kernel alone, bf16 with the LSTM kernel, command-buffer flags. New here: the action
+  # table, and the bf16 planner kernel with the array-op LSTM (the fastest planner measured).
   timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
-  bench xla-3 110 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
-  bench pk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
-  if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+  bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
+    --planner-dtype bfloat16
+  if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   mkdir -p runs; cp "$OUT"/check_fused.txt "$OUT"/bench.txt runs/
 fi
-if [ "$phase" = one ] || [ "$phase" = one2 ]; then  # bf16, the profile of the best, CUDA graphs
+if [ "$phase" = one ] || [ "$phase" = one2 ]; then  # the best's profile and its seeds table
   [ "$phase" = one2 ] && cp runs/check_fused.txt runs/bench.txt "$OUT/" 2>/dev/null
-  bench pbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
-    --lstm-kernel pallas --planner-dtype bfloat16
   best=$(best_flags); echo "best: $best" | tee -a "$OUT/bench.txt"
   timeout 65 python3 -m experiments.profile_step --seeds 3 --out "$OUT/profile_best.txt" \
     $(echo "$best" | sed 's/--model\./--/g') 2>&1 | grep -v -i "import warp\|import mujoco_warp"
-  bench lstmk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
-  bench cb-3 70 "$CB" -- --seeds 3 --repeats 3 --chunk 50 $(echo "$best" | sed 's/--model\./--/g')
+  bench best-seeds 200 "" -- --seeds 16 64 --repeats 2 --chunk 50 \
+    $(echo "$best" | sed 's/--model\./--/g')
 fi
 if [ "$phase" = collect ]; then  # call 2 of 2: wait for the CLI run, then baseline and profile
   for i in $(seq 1 ${2:-420}); do [ -f runs/train.done ] && break; sleep 1; done

@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gcgjax import action_table, planner, presets, variants
+from gcgjax import action_table, presets, variants
 from gcgjax.graph import Graph
+from plan_checks import perturbed_params, plans
 
 
 def _branch(widths, out, seed):
@@ -85,13 +86,6 @@ def _cfg(name, inputs, dtype="float32", kind=None):
         cfg.model, planner_inputs=inputs, planner_dtype=dtype, matmul_precision="highest"))
 
 
-def _params(cfg, key=0):
-    """Initial params with every bias / MI coefficient perturbed (kinks inside [-1, 1])."""
-    p = Graph(cfg).init(jax.random.key(key))
-    leaves, tree = jax.tree.flatten(p)
-    keys = jax.random.split(jax.random.key(key + 1), len(leaves))
-    return jax.tree.unflatten(tree, [x + 0.2 * jax.random.normal(k, x.shape)
-                                     for x, k in zip(leaves, keys)])
 
 
 @pytest.mark.parametrize("name", ["collision_nobootstrap", "maql5"])
@@ -100,7 +94,7 @@ def test_rollout_with_the_table_equals_the_direct_path(name):
     assert table.model.action_fc == (16, 128)  # the paper's branch
     g = Graph(table)
     assert g.uses_table() and not Graph(direct).uses_table()
-    params = _params(table)
+    params = perturbed_params(table)
     kinks = action_table.build(params["params"]["action_fc"], params["params"]["lstm"]["W"]).breaks
     assert int(jnp.sum(kinks < 1)) > 16  # level-2 kinks inside the range too
     z = jax.random.normal(jax.random.key(3), (2, 2 * table.model.lstm_units))
@@ -117,15 +111,8 @@ def test_rollout_with_the_table_equals_the_direct_path(name):
 def test_planner_picks_the_same_sequence_with_the_table(kind):
     fast, plain = _cfg("collision_nobootstrap", "table", kind=kind), \
         _cfg("collision_nobootstrap", "direct", kind=kind)
-    params = _params(fast)
-    obs = jax.random.randint(jax.random.key(5), (3, 36, 64, 4), 0, 256).astype(jnp.uint8)
-    seeds = jax.random.split(jax.random.key(6), 2)
-
-    def run(cfg):
-        r = jax.jit(jax.vmap(lambda k: planner.plan(cfg, Graph(cfg), params, obs, k)))(seeds)
-        return np.asarray(r.sequence), np.asarray(r.value)
-
-    (s1, j1), (s2, j2) = run(fast), run(plain)
+    params = perturbed_params(fast)
+    (s1, _, j1), (s2, _, j2) = plans(fast, params), plans(plain, params)
     np.testing.assert_array_equal(s1, s2)
     np.testing.assert_allclose(j1, j2, rtol=1e-5)
 
@@ -133,7 +120,7 @@ def test_planner_picks_the_same_sequence_with_the_table(kind):
 def test_bf16_planning_with_the_table_stays_close_to_f32():
     f32 = _cfg("collision_nobootstrap", "direct")
     low = _cfg("collision_nobootstrap", "table", dtype="bfloat16")
-    params = _params(f32)
+    params = perturbed_params(f32)
     z = jax.random.normal(jax.random.key(3), (2, 2 * f32.model.lstm_units))
     acts = jax.random.uniform(jax.random.key(4), (2, 32, f32.horizon, 1), minval=-1, maxval=1)
     want = np.asarray(jax.jit(Graph(f32).rollout)(params, z, acts))

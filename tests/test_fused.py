@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gcgjax import fused, planner, variants
+from gcgjax import fused, variants
 from gcgjax.graph import Graph
+from plan_checks import perturbed_params, plans
 
 
 def _cfg(name, kernel, k=256):
@@ -19,13 +20,6 @@ def _cfg(name, kernel, k=256):
         planner=dataclasses.replace(cfg.planner, num_samples=k))
 
 
-def _params(cfg, key=0):
-    """Initial params with every bias / MI coefficient perturbed, so no term is trivially 0."""
-    p = Graph(cfg).init(jax.random.key(key))
-    leaves, tree = jax.tree.flatten(p)
-    keys = jax.random.split(jax.random.key(key + 1), len(leaves))
-    return jax.tree.unflatten(tree, [x + 0.2 * jax.random.normal(k, x.shape)
-                                     for x, k in zip(leaves, keys)])
 
 
 @pytest.mark.parametrize("name,squash", [("collision_nobootstrap", "none"), ("maql5", "none"),
@@ -34,7 +28,7 @@ def test_kernel_outputs_equal_array_ops(name, squash):
     cfg = _cfg(name, "pallas")
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, lstm_squash=squash))
     g = Graph(cfg)
-    params = _params(cfg)
+    params = perturbed_params(cfg)
     z = jax.random.normal(jax.random.key(3), (2, 2 * cfg.model.lstm_units))
     acts = jax.random.uniform(jax.random.key(4), (2, 256, cfg.horizon, 1), minval=-1, maxval=1)
     assert g.uses_kernel(256)
@@ -46,16 +40,8 @@ def test_kernel_outputs_equal_array_ops(name, squash):
 
 def test_planner_picks_the_same_first_action_with_the_kernel():
     fast, plain = _cfg("collision_nobootstrap", "pallas"), _cfg("collision_nobootstrap", "xla")
-    params = _params(fast)
-    obs = jax.random.randint(jax.random.key(5), (3, 36, 64, 4), 0, 256).astype(jnp.uint8)
-    seeds = jax.random.split(jax.random.key(6), 2)
-
-    def first(cfg):
-        run = jax.jit(jax.vmap(lambda k: planner.plan(cfg, Graph(cfg), params, obs, k)))
-        r = run(seeds)
-        return np.asarray(r.action), np.asarray(r.value)
-
-    (a1, j1), (a2, j2) = first(fast), first(plain)
+    params = perturbed_params(fast)
+    (_, a1, j1), (_, a2, j2) = plans(fast, params), plans(plain, params)
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_allclose(j1, j2, rtol=1e-5)
 
@@ -100,7 +86,7 @@ def test_bf16_planning_stays_close_to_f32_and_keeps_the_ranking(kernel):
     f32 = _cfg("collision_nobootstrap", "xla")
     low = dataclasses.replace(f32, model=dataclasses.replace(
         f32.model, planner_kernel=kernel, planner_dtype="bfloat16"))
-    params = _params(f32)
+    params = perturbed_params(f32)
     z = jax.random.normal(jax.random.key(3), (2, 2 * f32.model.lstm_units))
     acts = jax.random.uniform(jax.random.key(4), (2, 256, f32.horizon, 1), minval=-1, maxval=1)
     want = np.asarray(jax.jit(Graph(f32).rollout)(params, z, acts))

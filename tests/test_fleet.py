@@ -269,3 +269,32 @@ def test_car_restarted_on_its_outbox_dir_resends_what_the_restored_learner_lacks
     assert s["received"] == [(0, 2), (0, 3)] and s["acked"] == [4]
     assert s["replay_counts"] == [4 * CHUNK]
     ray.kill(learner)
+
+
+def test_supervise_stops_with_one_clear_error_when_a_car_raises(monkeypatch):
+    """A car whose run raises (here the outbox's "hole") is not restarted over and over: the
+    supervisor stops with CarFailed naming the car and the cause (the CLI prints it, exit 2).
+    A stand-in for ray: no cluster needed."""
+    import sys
+    import types
+
+    class TaskError(Exception):
+        def __init__(self, cause):
+            super().__init__(str(cause))
+            self.cause = cause
+
+    failing = object()
+
+    def get(x):
+        if x is failing:
+            raise TaskError(RuntimeError("the learner expects seq 0 but this car's chunks start at 5"))
+        return x
+
+    fake = types.SimpleNamespace(
+        exceptions=types.SimpleNamespace(RayActorError=type("ActorDied", (Exception,), {}),
+                                         RayTaskError=TaskError),
+        get=get, wait=lambda refs, timeout, num_returns: (refs[:1], refs[1:]))
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    learner = types.SimpleNamespace(stats=types.SimpleNamespace(remote=lambda: {"steps": 0}))
+    with pytest.raises(cluster.CarFailed, match="car 3 stopped: RuntimeError: the learner expects"):
+        cluster.supervise(None, {3: None}, {3: failing}, learner, total_steps=10, chunk=CHUNK)

@@ -78,8 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     cars = {i: cluster.start_car(cfg, i, a.chunk, a.seed, a.pace, a.crash_signal,
                                  num_cpus=0.5, outbox_dir=outbox) for i in range(a.actors)}
     runs = {i: c.run.remote() for i, c in cars.items()}
-    stats = cluster.supervise(cfg, cars, runs, learner, cfg.train.total_steps, a.chunk, a.seed,
-                              a.pace, a.crash_signal, car_cpus=0.5, outbox_dir=outbox)
+    try:
+        stats = cluster.supervise(cfg, cars, runs, learner, cfg.train.total_steps, a.chunk,
+                                  a.seed, a.pace, a.crash_signal, car_cpus=0.5, outbox_dir=outbox)
+    except cluster.CarFailed as e:  # e.g. --outbox-dir holding another run's chunks
+        print(f"error: {e}", file=sys.stderr)
+        ray.shutdown()
+        return 2
     for c in cars.values():
         c.stop.remote()
     ray.get(learner.checkpoint.remote())

@@ -22,6 +22,11 @@ from gcgjax.fleet.learner import FleetSizes, LearnerServer, per_car_capacity
 LEARNER_NAME = "gcgjax-learner"
 
 
+class CarFailed(RuntimeError):
+    """A car's run raised (not a dead process, which ``supervise`` restarts): restarting it would
+    raise again, e.g. an outbox holding another run's chunks."""
+
+
 def start_learner(cfg: Config, cars: int, chunk: int, out: Path | None, seed: int = 0,
                   mode: str = "async", publish_every: int = 1, rounds_per_call: int = 1,
                   checkpoint_every: int | None = None, name: str = LEARNER_NAME,
@@ -70,6 +75,9 @@ def supervise(cfg: Config, cars: dict, runs: dict, learner, total_steps: int, ch
                 ray.get(ref)
             except ray.exceptions.RayActorError:
                 report(f"fleet: car {i} died; restarting it")
+            except ray.exceptions.RayTaskError as e:
+                cause = getattr(e, "cause", None) or e
+                raise CarFailed(f"car {i} stopped: {type(cause).__name__}: {cause}") from e
             restarts[i] += 1  # a fresh key stream: the restarted car does not replay its past
             cars[i] = start_car(cfg, i, chunk, seed + 1_000_003 * restarts[i], pace, crash_signal,
                                 num_cpus=car_cpus, outbox_dir=outbox_dir)

@@ -18,6 +18,16 @@ def perturbed_params(cfg, key=0):
                                      for x, k in zip(leaves, keys)])
 
 
+def assert_same_plans(fast, plain, what="sequence"):
+    """The fast path's config plans what the plain one does on perturbed params: the same best
+    ``what`` ("sequence" or "action") exactly, and J to rounding."""
+    params = perturbed_params(fast)
+    i = {"sequence": 0, "action": 1}[what]
+    got, want = plans(fast, params), plans(plain, params)
+    np.testing.assert_array_equal(got[i], want[i])
+    np.testing.assert_allclose(got[2], want[2], rtol=1e-5)
+
+
 def plans(cfg, params):
     """(sequence, first action, J) as numpy: 2 keys vmapped, 3 fixed random observations each."""
     obs = jax.random.randint(jax.random.key(5), (3, 36, 64, 4), 0, 256).astype(jnp.uint8)

@@ -9,7 +9,7 @@ import pytest
 
 from gcgjax import action_table, presets, variants
 from gcgjax.graph import Graph
-from plan_checks import perturbed_params, plans
+from plan_checks import assert_same_plans, perturbed_params
 
 
 def _branch(widths, out, seed):
@@ -111,10 +111,7 @@ def test_rollout_with_the_table_equals_the_direct_path(name):
 def test_planner_picks_the_same_sequence_with_the_table(kind):
     fast, plain = _cfg("collision_nobootstrap", "table", kind=kind), \
         _cfg("collision_nobootstrap", "direct", kind=kind)
-    params = perturbed_params(fast)
-    (s1, _, j1), (s2, _, j2) = plans(fast, params), plans(plain, params)
-    np.testing.assert_array_equal(s1, s2)
-    np.testing.assert_allclose(j1, j2, rtol=1e-5)
+    assert_same_plans(fast, plain, "sequence")
 
 
 def test_bf16_planning_with_the_table_stays_close_to_f32():

@@ -9,7 +9,7 @@ import pytest
 
 from gcgjax import fused, variants
 from gcgjax.graph import Graph
-from plan_checks import perturbed_params, plans
+from plan_checks import assert_same_plans, perturbed_params
 
 
 def _cfg(name, kernel, k=256):
@@ -40,10 +40,7 @@ def test_kernel_outputs_equal_array_ops(name, squash):
 
 def test_planner_picks_the_same_first_action_with_the_kernel():
     fast, plain = _cfg("collision_nobootstrap", "pallas"), _cfg("collision_nobootstrap", "xla")
-    params = perturbed_params(fast)
-    (_, a1, j1), (_, a2, j2) = plans(fast, params), plans(plain, params)
-    np.testing.assert_array_equal(a1, a2)
-    np.testing.assert_allclose(j1, j2, rtol=1e-5)
+    assert_same_plans(fast, plain, "action")
 
 
 def test_unsupported_shapes_fall_back_to_array_ops():

@@ -128,11 +128,7 @@ def main(argv=None) -> None:
                         cfg.planner, num_samples=k))
                 r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
                 r.update(tag=a.tag, device=dev.device_kind, variant=a.variant,
-                         lstm_inputs=cfg.model.lstm_inputs,
-                         planner_kernel=getattr(cfg.model, "planner_kernel", "xla"),
-                         lstm_kernel=getattr(cfg.model, "lstm_kernel", "xla"),
-                         planner_dtype=getattr(cfg.model, "planner_dtype", "float32"),
-                         planner_inputs=getattr(cfg.model, "planner_inputs", "direct"))
+                         **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})
                 print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {r['step_ms']:>9.3f} "
                       f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "
                       f"{r['compile_s']:>10.1f}", flush=True)

@@ -333,22 +333,17 @@ class GCGNet(nn.Module):
         c0 = jnp.broadcast_to(z[:, None, :u], (b, k, u))
         h0 = jnp.broadcast_to(z[:, None, u:], (b, k, u))
         acts = jnp.moveaxis(actions, 2, 0)                   # [H, B, K, A] time-major
-        if table is not None:
-            # Looked up step by step: each step's lookup has that step's gate arithmetic as its
-            # only consumer, so it can fuse there and W x never goes to memory whole.
-            c, h, hs = c0, h0, []
-            for t in range(horizon):
-                wx_t = action_table.apply(table, acts[t]).astype(acts.dtype)
-                c, h = self.lstm(c, h, wx_t)
-                hs.append(h)
-            hs = jnp.stack(hs)                               # [H, B, K, u]
-        elif self.cfg.model.lstm_inputs == "precompute":     # all steps in one GEMM each
+        if table is None and self.cfg.model.lstm_inputs == "precompute":  # one GEMM each
             wx = self.lstm.project(self.action_fc(acts))     # [H, B, K, 4u]
             hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
         else:
+            # W x step by step: from the table (each lookup then fuses into its step's gate
+            # arithmetic, so W x never goes to memory whole), or the branch and W per step.
+            wx_at = ((lambda a: action_table.apply(table, a).astype(a.dtype)) if table is not None
+                     else (lambda a: self.lstm.project(self.action_fc(a))))
             c, h, hs = c0, h0, []
             for t in range(horizon):                         # static unroll: H small and fixed
-                c, h = self.lstm(c, h, self.lstm.project(self.action_fc(acts[t])))
+                c, h = self.lstm(c, h, wx_at(acts[t]))
                 hs.append(h)
             hs = jnp.stack(hs)                               # [H, B, K, u]
         hs = hs.astype(actions.dtype)                        # bf16 planning: stored in bf16

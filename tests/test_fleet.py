@@ -58,7 +58,6 @@ def test_stream_keeps_totals_of_everything_and_only_the_last_entries():
         s.add(x)
     assert (s.n, s.mean(), s.max()) == (5, 4.2, 9)  # over all five, though 9 is no longer kept
     assert list(s.recent) == [9, 2, 5]
-    assert s.since(3) == [2, 5] and s.since(0) == [9, 2, 5] and s.since(5) == []
     assert Stream().max() == 0 and np.isnan(Stream().mean())
 
 

@@ -35,8 +35,6 @@ from gcgjax.config import Config
 from gcgjax.fleet.protocol import NO_VERSION, Ack, Chunk, Params, Version
 from gcgjax.replay import Replay, ReplayState
 
-
-
 HISTORY = 10_000  # entries each of the learner's logs keeps (totals cover the whole life)
 
 
@@ -61,9 +59,6 @@ class Stream:
     def max(self):
         return 0 if self._max is None else self._max
 
-    def since(self, n: int) -> list:
-        """Entries added after the first ``n`` (those still kept)."""
-        return list(self.recent)[max(0, len(self.recent) - (self.n - n)):] if self.n > n else []
 
 class LearnerState(NamedTuple):
     """Everything a restarted learner needs: what its checkpoint holds."""
@@ -130,7 +125,7 @@ class LearnerCore:
         self.version: Version = NO_VERSION
         self.published: Params | None = None
         # Bounded logs, so a long run's learner does not grow without limit: totals over the
-        # whole life, the last HISTORY entries kept (ask ``since`` for those after a count).
+        # whole life, the last HISTORY entries kept.
         self.staleness = Stream()          # versions behind, per received chunk
         self.received = Stream()           # (actor_id, seq) in the order added
         self.episode_distances = Stream()  # metres per episode the cars finished
@@ -333,10 +328,6 @@ class LearnerServer:
                 self._last_ckpt = self.core.steps
                 ack = self.core.ack(chunk.actor_id, added)
         return ack
-
-    def acked(self, actor_id: int) -> int:
-        with self.lock:
-            return int(self.core.acked[actor_id])
 
     def ack(self, actor_id: int) -> Ack:
         """Where car ``actor_id`` stands (next seq expected, durable below) without a chunk."""

@@ -5,6 +5,9 @@
 #   bash experiments/gpu_perf.sh one                      # one call: options, profile, baseline
 #   bash experiments/gpu_perf.sh one1; ... one2           # the same as two calls back to back
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
+#   bash experiments/gpu_perf.sh rows1; ... rows2         # the untimed rows: the action table, the
+#                                                         # bf16 planner kernel, seeds 1..128 (ours,
+#                                                         # dql), the packed grid
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
@@ -22,7 +25,8 @@ mkdir -p "$OUT"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
   --target "$HOME/site" .whl/*.whl >/dev/null 2>&1 || { echo "wheel install failed"; exit 1; }
 export PYTHONPATH="$HOME/site:$PWD" PYTHONUNBUFFERED=1
-export JAX_COMPILATION_CACHE_DIR="$HOME/.cache/gcgjax-xla"
+# runs/ stays on a warm machine between calls, so compiles made by one call serve the next.
+export JAX_COMPILATION_CACHE_DIR="$PWD/runs/xla-cache"
 {
   echo "commit: ${GPU_COMMIT:-unknown}"; date -u
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -127,6 +131,20 @@ fi
 if [ "$phase" = seeds ]; then  # step-seeds/s against seeds, ours and dql
   bench ours-seeds 300 "" -- --seeds ${2:-1 8 32 128} --repeats 3
   bench dql-seeds 250 "" -- --variant dql --seeds ${2:-1 8 32 128} --repeats 3
+fi
+if [ "$phase" = rows1 ]; then  # 3-seed options not yet timed (with the default in the same call),
+  # then ours against seeds
+  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+  bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
+    --planner-dtype bfloat16
+  bench ours-seeds 300 "" -- --seeds ${2:-1 8 32 128} --repeats 3 --chunk 50
+  mkdir -p runs; cp "$OUT"/bench.txt runs/bench_rows1.txt
+fi
+if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
+  bench dql-seeds 250 "" -- --variant dql --seeds ${2:-1 8 32 128} --repeats 3 --chunk 50
+  timeout 300 python3 -m experiments.bench_packed --seeds 3 --chunk 100 --repeats 3 --tag packed-dg 2>&1 \
+    | grep -v -i warp | tee -a "$OUT/bench_packed.txt"
 fi
 if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
   timeout 60 python3 -m experiments.check_fused --seeds 3 --obs 16 --repeats 5 2>&1 \

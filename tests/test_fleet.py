@@ -197,6 +197,8 @@ def test_learner_checkpoint_restores_the_full_state(tmp_path):
     back = LearnerCore(cfg, sizes, jax.random.key(1), tmp_path)
     assert back.acked.tolist() == [2, 1] and back.steps == 3 * CHUNK and back.rounds == 3 * CHUNK
     assert back.version[0] == 1 and back.version > core.version  # a new life sorts after
+    assert back.run == core.run == back.ack(0).run and len(core.run) == 16  # the same run
+    assert LearnerCore(cfg, sizes, jax.random.key(0), tmp_path / "other").run != core.run
     for a, b in zip(jax.tree.leaves(core.state.train), jax.tree.leaves(back.state.train)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(back.state.replay.frames, core.state.replay.frames)
@@ -238,7 +240,9 @@ def test_car_outbox_on_disk_survives_the_car_and_the_learner_dying_together(tmp_
                                   np.repeat(np.arange(10, 16), CHUNK))
     learner.checkpoint()
     car.confirm(learner.ack(0).durable)
-    assert len(car) == 0 and not list((tmp_path / "car_0").iterdir())
+    # Every chunk file deleted once durable; the run id stays, the run's own.
+    assert len(car) == 0 and [p.name for p in (tmp_path / "car_0").iterdir()] == ["run_id"]
+    assert (tmp_path / "car_0" / "run_id").read_text() == learner.run
 
 
 @ON_RAY

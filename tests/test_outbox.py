@@ -110,3 +110,25 @@ def test_a_hole_the_car_cannot_fill_is_an_error(tmp_path):
     assert mem.reconnect(Ack(4, 4, False, (1, 1)), 4) == (4, [])
     with pytest.raises(RuntimeError, match="expects seq 1 .* start at 4"):
         mem.reconnect(Ack(1, 1, False, (2, 1)), 4)
+
+
+def test_an_outbox_of_another_run_is_refused_and_left_as_it_was(tmp_path):
+    box = Outbox(tmp_path)
+    box.reconnect(Ack(0, 0, False, (0, 1), run="00aa"), None)  # the first ack ties it to run 00aa
+    for s in range(3):
+        box.add(_chunk(s))
+    before = _on_disk(tmp_path)
+    assert before == ["chunk_0000000000.npz", "chunk_0000000001.npz", "chunk_0000000002.npz",
+                      "run_id"]
+    # A fresh run's learner (next 0, nothing durable) and a restored one (durable 2) alike: the
+    # car must neither resend these chunks into it nor delete them as confirmed.
+    for ack in (Ack(0, 0, False, (0, 1), run="00bb"), Ack(3, 2, False, (1, 1), run="00bb")):
+        with pytest.raises(RuntimeError, match="run 00aa, but the learner is run 00bb"):
+            Outbox(tmp_path).reconnect(ack, None)
+        assert _on_disk(tmp_path) == before
+    seq, resend = Outbox(tmp_path).reconnect(Ack(1, 1, False, (1, 1), run="00aa"), None)
+    assert seq == 3 and _seqs(resend) == [1, 2]  # its own run: resent as before
+    mem = Outbox()  # in memory: tied to the first learner run it meets
+    mem.reconnect(Ack(0, 0, False, (0, 1), run="00aa"), None)
+    with pytest.raises(RuntimeError, match="outbox \\(memory\\) holds chunks of learner run 00aa"):
+        mem.reconnect(Ack(0, 0, False, (0, 1), run="00cc"), 0)

@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run directory (learner checkpoints, summary)")
     p.add_argument("--outbox-dir", default=None, metavar="DIR",
                    help="keep each car's unconfirmed chunks on disk in DIR/car_<id> (on the "
-                        "car's machine; a fresh DIR per run), so a restarted car resends them "
+                        "car's machine; tied to this run), so a restarted car resends them "
                         "(default: in the car's memory only)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="Ray cluster address (default: start a local instance)")

@@ -18,6 +18,7 @@ cars with a full window.
 from __future__ import annotations
 
 import math
+import secrets
 import threading
 import time
 from collections import deque
@@ -71,6 +72,7 @@ class LearnerState(NamedTuple):
     acked: jax.Array      # i32[cars]: next seq expected from each car
     generation: jax.Array  # i32[]: learner lives so far
     published: jax.Array  # i32[]: publish count of this generation
+    run_id: jax.Array     # u32[2]: drawn once per fresh run (not from the seed), restored after
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,9 @@ class LearnerCore:
                                 self.replay.init()),
             key=key, steps=jnp.zeros((), jnp.int32), rounds=jnp.zeros((), jnp.int32),
             acked=jnp.zeros((n,), jnp.int32), generation=jnp.zeros((), jnp.int32),
-            published=jnp.zeros((), jnp.int32))
+            published=jnp.zeros((), jnp.int32),
+            # From the OS, not the key: two runs of one seed are still two runs to a car's outbox.
+            run_id=jnp.asarray([secrets.randbits(32), secrets.randbits(32)], jnp.uint32))
         self._add = jax.jit(self._add_chunk, donate_argnums=0)
         self._rounds = jax.jit(self._run_rounds, static_argnums=2)
         self.mngr = None
@@ -119,6 +123,7 @@ class LearnerCore:
             self.mngr = ocp.CheckpointManager(Path(ckpt_dir).resolve(), options=opts)
             if self.mngr.latest_step() is not None:
                 self.restore()
+        self._run: str | None = None
         self.acked = np.asarray(self.state.acked).astype(np.int64)  # host copy: no sync per push
         self.steps = int(self.state.steps)
         self.rounds = int(self.state.rounds)
@@ -202,7 +207,15 @@ class LearnerCore:
         return self.ack(a, added), added
 
     def ack(self, actor_id: int, added: bool = False) -> Ack:
-        return Ack(int(self.acked[actor_id]), int(self.durable[actor_id]), added, self.version)
+        return Ack(int(self.acked[actor_id]), int(self.durable[actor_id]), added, self.version,
+                   self.run)
+
+    @property
+    def run(self) -> str:
+        """This run's id as hex (the same after a restore from its checkpoint)."""
+        if self._run is None:
+            self._run = "".join(f"{int(x):08x}" for x in np.asarray(self.state.run_id))
+        return self._run
 
     def pending_rounds(self) -> int:
         """Rounds the ratio allows now: one per transition received."""
@@ -264,7 +277,7 @@ class LearnerCore:
     def stats(self) -> dict:
         return dict(steps=self.steps, rounds=self.rounds, version=self.version,
                     n_updates=int(self.state.train.n_updates), acked=self.acked.tolist(),
-                    generation=int(self.state.generation))
+                    generation=int(self.state.generation), run=self.run)
 
 
 class LearnerServer:

@@ -7,8 +7,9 @@ when the chunk is made and deleted once durable, so a car restarted after a cras
 cut -- picks up where it stopped, even if the learner died meanwhile too.
 
 A file is written under a temporary name, flushed to disk and renamed, so a crash leaves either
-the whole chunk or a ``*.tmp`` that loading ignores (and deletes). One directory per car, and a
-fresh one per run: the files carry no run id.
+the whole chunk or a ``*.tmp`` that loading ignores (and deletes). One directory per car. The
+directory also keeps the learner's run id (``run_id``, from the first ack): a car started on
+another run's outbox is stopped with an error before it deletes or resends any of its files.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import numpy as np
 from gcgjax.fleet.protocol import Ack, Chunk
 
 ARRAYS = ("frames", "first", "actions", "rewards", "crash", "done")
+RUN_FILE = "run_id"
 
 
 def chunk_path(directory: Path, seq: int) -> Path:
@@ -51,6 +53,16 @@ def load_chunk(path: Path) -> Chunk:
                      episode_distances=tuple(float(d) for d in z["episode_distances"]))
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
 def _fsync_dir(directory: Path) -> None:
     fd = os.open(directory, os.O_RDONLY)
     try:
@@ -66,10 +78,13 @@ class Outbox:
     def __init__(self, directory: str | Path | None = None):
         self.dir = None if directory is None else Path(directory)
         self.chunks: list[Chunk] = []
+        self.run: str | None = None  # the learner run these chunks belong to (first ack's)
         if self.dir is not None:
             self.dir.mkdir(parents=True, exist_ok=True)
             for tmp in self.dir.glob("*.tmp"):  # a write a crash interrupted: never complete
                 tmp.unlink()
+            if (self.dir / RUN_FILE).exists():
+                self.run = (self.dir / RUN_FILE).read_text().strip() or None
             loaded = []
             for p in sorted(self.dir.glob("chunk_*.npz")):
                 try:
@@ -113,7 +128,9 @@ class Outbox:
         both the learner's ``next_seq`` and the newest chunk on disk: a learner restored from a
         checkpoint expects an older seq than the car has made. Chunks the learner has received
         but not checkpointed (``durable <= seq < next_seq``) stay until it has.
+        Raises RuntimeError, touching nothing, when the outbox belongs to another learner run.
         """
+        self._bind(ack.run)
         self.confirm(ack.durable)
         oldest = self.chunks[0].seq if self.chunks else seq
         if oldest is not None and oldest > ack.next_seq:
@@ -126,3 +143,18 @@ class Outbox:
                 f"learner restored from an older checkpoint, or another run's outbox directory?")
         nxt = max(n for n in (ack.next_seq, seq, self.next_seq()) if n is not None)
         return nxt, self.pending(ack.next_seq)
+
+    def _bind(self, run: str) -> None:
+        """Tie this outbox to learner run ``run`` ("": not told, no check), or refuse another's."""
+        if not run:
+            return
+        if self.run is None:
+            if self.dir is not None:
+                _write_atomic(self.dir / RUN_FILE, run)
+            self.run = run
+        elif self.run != run:
+            where = self.dir if self.dir is not None else "memory"
+            raise RuntimeError(
+                f"this car's outbox ({where}) holds chunks of learner run {self.run}, but the "
+                f"learner is run {run}: give each run its own outbox directory (or resume the "
+                f"run that made these chunks, from its checkpoint)")

@@ -59,12 +59,15 @@ class Ack:
     durable: seqs below this are in its latest checkpoint: the car may forget them.
     added: this chunk was added now (False for a duplicate or a refused gap).
     version: the newest parameter version published (the car pulls when it is newer).
+    run: the learner's run id (hex; kept across restores from its checkpoint, new for a fresh
+        run), so a car's outbox on disk is never resent into another run; "" = not told.
     """
 
     next_seq: int
     durable: int
     added: bool
     version: Version
+    run: str = ""
 
 
 @dataclass(frozen=True)

@@ -149,7 +149,7 @@ def update(cfg: Config, state: TrainState, batch: Batch, key: jax.Array,
     learning-starts schedule and a replay that only grows make it. Then a closed gate needs no
     select over the params and moments, only over the counters: with a zero input Adam's
     moments stay zero and its step is exactly 0 (0 / (sqrt(0) + eps)); so no pass over every
-    parameter (three, with the moments), which on a CPU is most of a small update's time.
+    parameter (three, with the moments): a fifth of a small update's time on a CPU.
     """
     (value, aux), grads = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)(
         cfg, state.params, state.target_params, state.target_ready, batch, key)

@@ -32,16 +32,11 @@ def chunk_path(directory: Path, seq: int) -> Path:
 def save_chunk(directory: Path, chunk: Chunk) -> Path:
     """Write ``chunk`` to ``directory/chunk_<seq>.npz`` atomically. Returns the path."""
     path = chunk_path(directory, chunk.seq)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:  # a file object: np.savez would otherwise rename the target
-        np.savez(f, actor_id=chunk.actor_id, seq=chunk.seq,
-                 version=np.asarray(chunk.version, np.int64),
-                 episode_distances=np.asarray(chunk.episode_distances, np.float64),
-                 **{k: getattr(chunk, k) for k in ARRAYS})
-        f.flush()
-        os.fsync(f.fileno())  # the bytes are on disk before the name says the chunk is whole
-    os.replace(tmp, path)
-    _fsync_dir(directory)  # ... and the rename itself survives a power cut
+    # A file object: np.savez would otherwise rename the target.
+    _write_atomic(path, lambda f: np.savez(
+        f, actor_id=chunk.actor_id, seq=chunk.seq, version=np.asarray(chunk.version, np.int64),
+        episode_distances=np.asarray(chunk.episode_distances, np.float64),
+        **{k: getattr(chunk, k) for k in ARRAYS}))
     return path
 
 
@@ -53,14 +48,15 @@ def load_chunk(path: Path) -> Chunk:
                      episode_distances=tuple(float(d) for d in z["episode_distances"]))
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def _write_atomic(path: Path, write) -> None:
+    """``write(f)`` into a binary temp file, flushed to disk, then renamed to ``path``."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
+    with open(tmp, "wb") as f:
+        write(f)
         f.flush()
-        os.fsync(f.fileno())
+        os.fsync(f.fileno())  # the bytes are on disk before the name says the file is whole
     os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    _fsync_dir(path.parent)  # ... and the rename itself survives a power cut
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -150,7 +146,7 @@ class Outbox:
             return
         if self.run is None:
             if self.dir is not None:
-                _write_atomic(self.dir / RUN_FILE, run)
+                _write_atomic(self.dir / RUN_FILE, lambda f: f.write(run.encode()))
             self.run = run
         elif self.run != run:
             where = self.dir if self.dir is not None else "memory"

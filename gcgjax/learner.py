@@ -2,7 +2,6 @@
 
     state = init(cfg, key)
     state, metrics = update(cfg, state, batch, key)      # jit with cfg static, or close over cfg
-    state, metrics = update(cfg, state, batch, key, gate)  # gate bool[]: closed = no update
     state = maybe_update_target(state, do)              # do: bool[], a select (no lax.cond)
 
 All pure functions of pytrees: jit-able and vmappable over a leading seed axis of
@@ -94,20 +93,10 @@ def decay_and_clip(cfg: Config, params) -> optax.GradientTransformation:
     return optax.chain(decay, clip)
 
 
-def _gate() -> optax.GradientTransformationExtraArgs:
-    """Zeroes the (decayed, clipped) update going into Adam where the extra arg ``gate`` is
-    False; passes it through when no gate is given."""
-    def update(updates, state, params=None, *, gate=None, **extra):
-        del params, extra
-        return (updates if gate is None else jnp.where(gate, updates, 0.0)), state
-
-    return optax.GradientTransformationExtraArgs(lambda params: optax.EmptyState(), update)
-
-
 def optimizer(cfg: Config, params) -> optax.GradientTransformation:
     """The optimiser of the raveled ``params`` (any pytree of arrays or of their shapes)."""
     o = cfg.optim
-    return optax.chain(decay_and_clip(cfg, params), _gate(), optax.adam(o.lr, eps=o.adam_eps))
+    return optax.chain(decay_and_clip(cfg, params), optax.adam(o.lr, eps=o.adam_eps))
 
 
 def init_opt_state(cfg: Config, params) -> optax.OptState:
@@ -140,29 +129,19 @@ def loss_fn(cfg: Config, params, target_params, target_ready, batch: Batch,
     return value, aux
 
 
-def update(cfg: Config, state: TrainState, batch: Batch, key: jax.Array,
-           gate: jax.Array | None = None) -> tuple[TrainState, dict]:
-    """One gradient step. Returns the new state and scalar metrics (loss, grad_norm, ...).
-
-    gate: bool[] or None (always open). Closed, the state comes back unchanged, provided no
-    update has run before (Adam's moments still zero): the gate may only ever open, as the
-    learning-starts schedule and a replay that only grows make it. Then a closed gate needs no
-    select over the params and moments, only over the counters: with a zero input Adam's
-    moments stay zero and its step is exactly 0 (0 / (sqrt(0) + eps)); so no pass over every
-    parameter (three, with the moments): a fifth of a small update's time on a CPU.
-    """
+def update(cfg: Config, state: TrainState, batch: Batch,
+           key: jax.Array) -> tuple[TrainState, dict]:
+    """One gradient step. Returns the new state and scalar metrics (loss, grad_norm, ...)."""
     (value, aux), grads = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)(
         cfg, state.params, state.target_params, state.target_ready, batch, key)
     flat_params, unravel = ravel_pytree(state.params)
     flat_grads = ravel_pytree(grads)[0]
     updates, opt_state = optimizer(cfg, state.params).update(flat_grads, state.opt_state,
-                                                             flat_params, gate=gate)
+                                                             flat_params)
     params = unravel(flat_params + updates)
     metrics = {"loss": value, "grad_norm": optax.tree.norm(flat_grads), **aux}
-    new = state._replace(params=params, opt_state=opt_state, n_updates=state.n_updates + 1)
-    if gate is not None:  # the counters (n_updates, Adam's step count): the scalar leaves
-        new = jax.tree.map(lambda a, b: jnp.where(gate, a, b) if a.ndim == 0 else a, new, state)
-    return new, metrics
+    return state._replace(params=params, opt_state=opt_state,
+                          n_updates=state.n_updates + 1), metrics
 
 
 def update_target(state: TrainState) -> TrainState:

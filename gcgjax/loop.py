@@ -149,13 +149,14 @@ class Trainer:
                                                         cfg.prioritized))(k_sample)
 
         def one(train, xs):
-            new, m = learner.update(cfg, train, *xs, gate=gate)
+            new, m = learner.update(cfg, train, *xs)
             return new, {k: m[k] for k in _LEARN_METRICS}
 
         # Unrolled: a few updates, so no device loop (and no per-iteration sync) around them.
-        # The gate goes into the update, not a lax.cond (under the seed vmap a cond would run
-        # both branches anyway); it only ever opens, as ``learner.update`` requires.
-        train, ms = jax.lax.scan(one, c.train, (batches, k_update), unroll=True)
+        new, ms = jax.lax.scan(one, c.train, (batches, k_update), unroll=True)
+        # Select, not lax.cond: under the seed vmap a cond would run both branches anyway. The
+        # gate is fixed within a step, so one select after all updates is the same as one each.
+        train = jax.tree.map(lambda a, b: jnp.where(gate, a, b), new, c.train)
         train = learner.maybe_update_target(train, (c.step + 1) % t.target_update_every == 0)
         return train, gate, {k: jnp.where(gate, v.mean(), 0.0) for k, v in ms.items()}
 

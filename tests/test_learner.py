@@ -155,24 +155,3 @@ def test_per_tensor_clip_on_a_real_param_tree_clips_each_leaf_on_its_own():
         clipped += n > 1.0
         np.testing.assert_allclose(np.asarray(got), w / max(n, 1.0), rtol=1e-5, atol=1e-7)
     assert 0 < clipped < len(leaves)
-
-
-def test_a_closed_gate_before_the_first_update_changes_nothing_and_then_opens_as_ungated():
-    """learner.update's gate: closed steps from a fresh state leave every leaf (params, Adam's
-    moments and step count, n_updates) bitwise as it was -- without selecting over the params
-    -- and the first open step then equals an ungated first update (same bias correction)."""
-    cfg = tiny(optim=OptimConfig(lr=3e-3))
-    fresh, batch = state_for(cfg), batch_for(cfg)
-    step = jax.jit(partial(L.update, cfg))
-    s = fresh
-    for i in range(3):
-        s, _ = step(s, batch, jax.random.key(i), jnp.asarray(False))
-    for a, b in zip(jax.tree.leaves(s), jax.tree.leaves(fresh)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    opened, _ = step(s, batch, jax.random.key(9), jnp.asarray(True))
-    plain, _ = step(fresh, batch, jax.random.key(9), None)
-    assert int(opened.n_updates) == 1
-    for a, b in zip(jax.tree.leaves(opened), jax.tree.leaves(plain)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    moved = ravel_pytree(opened.params)[0] - ravel_pytree(fresh.params)[0]
-    assert float(jnp.abs(moved).max()) > 0

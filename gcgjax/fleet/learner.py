@@ -173,8 +173,9 @@ class LearnerCore:
             def one(tr, kk):
                 k_sample, k_update = jax.random.split(kk)
                 batch, any_ready = self._sample(replay, k_sample)
-                gate = (step >= t.learning_starts) & any_ready  # only ever opens
-                tr, m = learner.update(cfg, tr, batch, k_update, gate)
+                new, m = learner.update(cfg, tr, batch, k_update)
+                gate = (step >= t.learning_starts) & any_ready
+                tr = jax.tree.map(lambda a, b: jnp.where(gate, a, b), new, tr)
                 return tr, (m["loss"], gate)
 
             train, loss = jax.lax.scan(one, train, jax.random.split(k, t.updates_per_step))

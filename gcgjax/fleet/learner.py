@@ -123,7 +123,8 @@ class LearnerCore:
             self.mngr = ocp.CheckpointManager(Path(ckpt_dir).resolve(), options=opts)
             if self.mngr.latest_step() is not None:
                 self.restore()
-        self._run: str | None = None
+        # This run's id as hex: the same after a restore from its checkpoint (``Ack.run``).
+        self.run = "".join(f"{int(x):08x}" for x in np.asarray(self.state.run_id))
         self.acked = np.asarray(self.state.acked).astype(np.int64)  # host copy: no sync per push
         self.steps = int(self.state.steps)
         self.rounds = int(self.state.rounds)
@@ -209,13 +210,6 @@ class LearnerCore:
     def ack(self, actor_id: int, added: bool = False) -> Ack:
         return Ack(int(self.acked[actor_id]), int(self.durable[actor_id]), added, self.version,
                    self.run)
-
-    @property
-    def run(self) -> str:
-        """This run's id as hex (the same after a restore from its checkpoint)."""
-        if self._run is None:
-            self._run = "".join(f"{int(x):08x}" for x in np.asarray(self.state.run_id))
-        return self._run
 
     def pending_rounds(self) -> int:
         """Rounds the ratio allows now: one per transition received."""

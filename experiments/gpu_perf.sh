@@ -62,6 +62,16 @@ print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.planner-inputs={b.get('planner_inputs', 'direct')}")
 PY
 }
+untimed_3() {  # the default at 3 seeds, then the options it was not yet timed against: the
+  # action table, and the bf16 planner kernel with the array-op LSTM (the fastest planner measured)
+  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+  bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
+    --planner-dtype bfloat16
+}
+seeds_table() {  # seeds_table VARIANT TAG TIMEOUT [SEEDS]: step-seeds/s against seeds
+  bench "$2-seeds" "$3" "" -- --variant "$1" --seeds ${4:-1 8 32 128} --repeats 3 --chunk 50
+}
 if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CLI run in background
   timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
@@ -81,14 +91,10 @@ fi
 # (one1 keeps its figures in runs/, which stays on a warm machine, for one2 to pick the best).
 if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the untimed options, the baseline
   # Timed on an H100 at ac0f0de already (experiments/results/README.md): both Pallas kernels,
-  # the LSTM kernel alone, bf16 with the LSTM kernel, command-buffer flags. New here: the action
-  # table, and the bf16 planner kernel with the array-op LSTM (the fastest planner measured).
+  # the LSTM kernel alone, bf16 with the LSTM kernel, command-buffer flags.
   timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
-  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
-  bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
-    --planner-dtype bfloat16
+  untimed_3
   if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   mkdir -p runs; cp "$OUT"/check_fused.txt "$OUT"/bench.txt runs/
 fi
@@ -131,20 +137,16 @@ if [ "$phase" = train ]; then  # the paper's run through the CLI: 3 seeds, 8e5 s
   tar czf "$OUT/runs_$variant.tgz" --exclude=checkpoints --exclude=tb "runs/$variant"
 fi
 if [ "$phase" = seeds ]; then  # step-seeds/s against seeds, ours and dql
-  bench ours-seeds 300 "" -- --seeds ${2:-1 8 32 128} --repeats 3
-  bench dql-seeds 250 "" -- --variant dql --seeds ${2:-1 8 32 128} --repeats 3
+  seeds_table collision_nobootstrap ours 300 "${2:-}"
+  seeds_table dql dql 250 "${2:-}"
 fi
-if [ "$phase" = rows1 ]; then  # 3-seed options not yet timed (with the default in the same call),
-  # then ours against seeds
-  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
-  bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
-    --planner-dtype bfloat16
-  bench ours-seeds 300 "" -- --seeds ${2:-1 8 32 128} --repeats 3 --chunk 50
+if [ "$phase" = rows1 ]; then  # one1 without its agreement check and baseline, then ours against seeds
+  untimed_3
+  seeds_table collision_nobootstrap ours 300 "${2:-}"
   mkdir -p runs; cp "$OUT"/bench.txt runs/bench_rows1.txt
 fi
 if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
-  bench dql-seeds 250 "" -- --variant dql --seeds ${2:-1 8 32 128} --repeats 3 --chunk 50
+  seeds_table dql dql 250 "${2:-}"
   timeout 300 python3 -m experiments.bench_packed --seeds 3 --chunk 100 --repeats 3 --tag packed-dg 2>&1 \
     | grep -v -i warp | tee -a "$OUT/bench_packed.txt"
 fi

@@ -5,7 +5,8 @@
 #   bash experiments/gpu_perf.sh one                      # one call: options, profile, baseline
 #   bash experiments/gpu_perf.sh one1; ... one2           # the same as two calls back to back
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
-#                                                         # (MIN 1.6: three runs fit one call)
+#                                                         # (MIN 1.6: three runs fit one call;
+#                                                         # CLOCK=steps: env-step schedules)
 #   bash experiments/gpu_perf.sh rows1; ... rows2         # the untimed rows: the action table, the
 #                                                         # bf16 planner kernel, seeds 1..128 (ours,
 #                                                         # dql), the packed grid
@@ -117,16 +118,21 @@ if [ "$phase" = collect ]; then  # call 2 of 2: wait for the CLI run, then basel
     $(best_flags | sed 's/--model\./--/g') 2>&1 | grep -v -i "import warp\|import mujoco_warp"
 fi
 if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed, MIN minutes each
+  # CLOCK=transitions (default): the schedules count transitions, so every N explores alike per
+  # hour of driving; CLOCK=steps: the paper's env-step schedules.
+  clock=${CLOCK:-transitions}
   for n in ${3:-1 16 256}; do
+    run="cars_${clock}_$n"
     python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=1 --train.cars=$n \
-      --no-progress --max-minutes="${2:-1.6}" --train.checkpoint-every=800000 ${TRAIN_FLAGS:-} \
-      --out "runs/cars_$n" 2>&1 | grep -v -i "import warp\|import mujoco_warp" \
-      | tee "$OUT/cars_$n.txt"
+      --train.schedule-clock=$clock --no-progress --max-minutes="${2:-1.6}" \
+      --train.checkpoint-every=800000 ${TRAIN_FLAGS:-} --out "runs/$run" 2>&1 \
+      | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/$run.txt"
     # Each run's logs come back as soon as it ends: a call cut short keeps the runs before.
-    tar czf "$OUT/runs_cars_$n.tgz" --exclude=checkpoints --exclude=tb "runs/cars_$n"
+    tar czf "$OUT/runs_$run.tgz" --exclude=checkpoints --exclude=tb "runs/$run"
   done
-  python3 -m experiments.plot curves runs/cars_* --out "$OUT/cars.png" --csv "$OUT/cars.csv" \
-    --title "eval distance vs hours of driving, N training cars per learner"
+  python3 -m experiments.plot curves runs/cars_${clock}_* --out "$OUT/cars_$clock.png" \
+    --csv "$OUT/cars_$clock.csv" \
+    --title "eval distance vs hours of driving, N training cars per learner ($clock clock)"
 fi
 if [ "$phase" = train ]; then  # the paper's run through the CLI: 3 seeds, 8e5 steps, K=4096, eval car
   minutes=${2:-8.5}

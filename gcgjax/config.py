@@ -171,6 +171,11 @@ class TrainConfig:
     """Training cars per seed, vmapped, sharing the seed's learner and replay: each step plans for
     all of them in one call and stores one transition of each (the paper: 1). Hours of driving
     grow by this factor per step; updates per step stay ``updates_per_step``."""
+    schedule_clock: Literal["steps", "transitions"] = "steps"
+    """What ``random_steps``, ``learning_starts`` and the ``explore`` schedules count: env steps
+    (the paper's reading), or transitions stored (steps × ``cars``), so that runs with different
+    ``cars`` explore alike per hour of driving. The same when ``cars`` is 1. Read by the
+    synchronous loop; fleet actors (``gcgjax.fleet``) count their own steps."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""
     chunk_steps: int = 500
@@ -389,6 +394,8 @@ def _check(c: Config) -> None:
             _fail(f"train.{name}", f"must be >= 0, got {getattr(t, name)}")
     if t.env_mode not in ("lifelong", "reset"):
         _fail("train.env_mode", f"must be 'lifelong' or 'reset', got {t.env_mode!r}")
+    if t.schedule_clock not in ("steps", "transitions"):
+        _fail("train.schedule_clock", f"must be 'steps' or 'transitions', got {t.schedule_clock!r}")
 
 
 # ------------------------------------------------------------------ (de)serialisation

@@ -330,8 +330,9 @@ def run_packed(members: list[Member]) -> int:
                 step += n
                 sps = n / max(run_s, 1e-9)
                 if lead:
-                    extra = dict(epsilon=float(schedule(cfg.explore.epsilon, step)),
-                                 sigma=float(schedule(cfg.explore.gaussian_sigma, step)))
+                    clock = runner.trainer.clock(step)
+                    extra = dict(epsilon=float(schedule(cfg.explore.epsilon, clock)),
+                                 sigma=float(schedule(cfg.explore.gaussian_sigma, clock)))
                     wall = time.perf_counter() - wall0
                     for log, sl in zip(logs_of, parts_of):
                         log.write(step, type(logs)(*(x[sl] for x in logs)), extra, wall, sps)

@@ -109,6 +109,11 @@ class Trainer:
             step=jnp.zeros((), jnp.int32),
         )
 
+    def clock(self, step):
+        """What the schedules read at env step ``step`` (int or i32[]): the step, or the
+        transitions stored before it (``train.schedule_clock``)."""
+        return step * self.cars if self.cfg.train.schedule_clock == "transitions" else step
+
     def act(self, c: Carry, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Actions f32[N, A] of the training cars (explored), f32[A] of the eval car (greedy), and
         the plans f32[N + 1, H, A]."""
@@ -118,9 +123,10 @@ class Trainer:
             p = planner.random_plan(cfg, n + 1, k_plan)
             return p.action[:n], p.action[n], p.sequence
         cars, ev = self._plan(c, k_plan)
-        explored = planner.explore(cfg, cars.action, c.step, k_explore)
+        clock = self.clock(c.step)
+        explored = planner.explore(cfg, cars.action, clock, k_explore)
         uniform = jax.random.uniform(k_random, explored.shape, minval=-1.0, maxval=1.0)
-        action = jnp.where(c.step < cfg.train.random_steps, uniform, explored)
+        action = jnp.where(clock < cfg.train.random_steps, uniform, explored)
         return action, ev.action[0], jnp.concatenate([cars.sequence, ev.sequence])
 
     def _plan(self, c: Carry, key: jax.Array) -> tuple[planner.PlanResult, planner.PlanResult]:
@@ -140,7 +146,7 @@ class Trainer:
     def learn(self, c: Carry, replay: ReplayState, key: jax.Array):
         """``updates_per_step`` gradient steps on fresh minibatches, gated by the schedule."""
         cfg, t = self.cfg, self.cfg.train
-        gate = (c.step >= t.learning_starts) & self.replay.can_sample(replay)
+        gate = (self.clock(c.step) >= t.learning_starts) & self.replay.can_sample(replay)
         k_sample, k_update = jnp.moveaxis(
             jax.vmap(jax.random.split)(jax.random.split(key, t.updates_per_step)), 1, 0)
         # The replay does not change during this step's updates: all minibatches are gathered in

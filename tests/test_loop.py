@@ -119,3 +119,17 @@ def test_four_cars_store_four_transitions_a_step_from_four_poses():
     np.testing.assert_array_equal(np.asarray(b.actions[0, :, 0]), acts[1:1 + 4 * 16:4, 0])
     np.testing.assert_array_equal(np.asarray(b.actions[1, :, 0]), acts[6:6 + 4 * 16:4, 0])
     assert bool(log.updated)  # learning ran on the shared replay
+
+
+def test_the_transitions_clock_ends_the_random_phase_cars_times_sooner():
+    """random_steps=20 with 4 cars: at env step 5 (20 transitions stored) the steps clock still
+    acts uniformly at random, the transitions clock already plans (and explores)."""
+    import numpy as np
+    for clock, random_phase in (("steps", True), ("transitions", False)):
+        tr = Trainer(_cars_cfg(4, schedule_clock=clock))
+        assert tr.clock(5) == (5 if clock == "steps" else 20)
+        c = jax.jit(tr.init)(seed_keys([0])[0])._replace(step=jax.numpy.int32(5))
+        key = jax.random.PRNGKey(3)
+        got, _, _ = jax.jit(tr.act)(c, key)
+        uniform = jax.random.uniform(jax.random.split(key, 3)[2], got.shape, minval=-1.0, maxval=1.0)
+        assert np.allclose(np.asarray(got), np.asarray(uniform)) == random_phase, clock

@@ -133,6 +133,8 @@ if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed,
   python3 -m experiments.plot curves runs/cars_${clock}_* --out "$OUT/cars_$clock.png" \
     --csv "$OUT/cars_$clock.csv" \
     --title "eval distance vs hours of driving, N training cars per learner ($clock clock)"
+  python3 -m experiments.plot rates runs/cars_${clock}_* --csv "$OUT/cars_${clock}_rates.csv" \
+    | tee "$OUT/cars_${clock}_rates.md"
 fi
 if [ "$phase" = train ]; then  # the paper's run through the CLI: 3 seeds, 8e5 steps, K=4096, eval car
   minutes=${2:-8.5}

@@ -2,6 +2,10 @@
 
     python -m experiments.plot curves runs/a runs/b --out curves.png [--csv curves.csv]
     python -m experiments.plot grid runs/grid --out grid.png
+    python -m experiments.plot rates runs/a runs/b [--csv rates.csv]
+
+Rates: hours of driving per wall-minute of each run (seed 0's log), over the whole run and after
+its first chunk (which holds the compile), with the last eval distance of the moving average.
 
 Curves: evaluation distance before a crash (metres actually driven; ``--metric eval_steps`` for
 steps survived) against hours of driving, a moving average over chunks, mean ± std over seeds.
@@ -86,6 +90,36 @@ def curves(args) -> None:
     curves_figure([(Path(r).name, r) for r in args.runs], args.metric, args.window, args.out,
                   args.csv, args.title)
     print(f"wrote {args.out}" + (f" and {args.csv}" if args.csv else ""))
+
+
+def run_rates(run: Path, window: int = 10) -> dict:
+    """One run's driving rate from seed 0's progress.csv: hours and wall seconds at its last row,
+    hours per wall-minute over the run and after the first row (steady state, no compile), and
+    the last moving-average eval distance (metres)."""
+    rows = read_progress(run / "seed_0" / "progress.csv")
+    if not rows:
+        raise SystemExit(f"error: no progress.csv under {run / 'seed_0'}")
+    h = [float(r["hours"]) for r in rows]
+    w = [float(r["wall_s"]) for r in rows]
+    steady = 60 * (h[-1] - h[0]) / (w[-1] - w[0]) if len(rows) > 1 and w[-1] > w[0] else float("nan")
+    _, curve = seed_curves(run, "eval_distance_m", window)
+    return dict(run=run.name, steps=int(rows[-1]["step"]), hours=h[-1], wall_s=w[-1],
+                hours_per_min=60 * h[-1] / w[-1], steady_hours_per_min=steady,
+                eval_distance_m=float(curve[0, -1]))
+
+
+def rates(args) -> None:
+    table = [run_rates(Path(r), args.window) for r in args.runs]
+    cols = list(table[0])
+    print("| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
+    for t in table:
+        print("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v)
+                                for v in t.values()) + " |")
+    if args.csv:
+        with open(args.csv, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(table)
 
 
 GRID_ROWS, GRID_COLS = "ABCDEFG", "0123"
@@ -187,12 +221,15 @@ def main(argv=None) -> int:
     # The paper's thresholds are in the reference's "Distance (m)" = steps survived (an episode
     # is capped at 1000 steps = 500 m here), so the grid reads steps by default.
     g.add_argument("--metric", default="eval_steps", choices=list(UNITS))
+    r = sub.add_parser("rates")
+    r.add_argument("runs", nargs="+")
     for s in (c, g):
         s.add_argument("--out", required=True)
+    for s in (c, g, r):
         s.add_argument("--window", type=int, default=10, help="moving average, in chunks")
         s.add_argument("--csv", default=None)
     a = p.parse_args(argv)
-    (curves if a.cmd == "curves" else grid)(a)
+    dict(curves=curves, grid=grid, rates=rates)[a.cmd](a)
     return 0
 
 

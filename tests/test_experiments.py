@@ -9,8 +9,9 @@ from experiments import plot, sweep
 from gcgjax.logs import COLUMNS
 
 
-def _fake_run(run, seeds_values, total=None, column="eval_distance_m"):
-    """A run dir whose seed s has ``column`` = seeds_values[s] (one row per value, every 500 steps)."""
+def _fake_run(run, seeds_values, total=None, column="eval_distance_m", wall_s=None):
+    """A run dir whose seed s has ``column`` = seeds_values[s] (one row per value, every 500 steps;
+    ``wall_s``: the rows' wall clock)."""
     for s, values in enumerate(seeds_values):
         d = run / f"seed_{s}"
         d.mkdir(parents=True)
@@ -20,6 +21,7 @@ def _fake_run(run, seeds_values, total=None, column="eval_distance_m"):
             for i, v in enumerate(values):
                 w.writerow({k: "" for k in COLUMNS} | dict(step=500 * (i + 1),
                            hours=500 * (i + 1) * 0.25 / 3600,
+                           wall_s="" if wall_s is None else wall_s[i],
                            **{column: "" if v is None else v}))
     if total is not None:
         (run / "config.json").write_text(json.dumps({"config": {"train": {"total_steps": total}}}))
@@ -70,6 +72,19 @@ def test_curves_and_grid_figures_are_written(tmp_path):
     assert plot.main(["grid", str(tmp_path / "grid"), "--out", str(tmp_path / "g.png"),
                       "--window", "1"]) == 0
     assert (tmp_path / "g.png").stat().st_size > 1000
+
+
+def test_rates_give_hours_per_wall_minute_overall_and_after_the_first_chunk(tmp_path, capsys):
+    # rows every 500 steps = 500 * 0.25 s = 1/28.8 h of driving; wall 90 s (compile), 120, 150
+    _fake_run(tmp_path / "cars_4", [[1.0, 2.0, 6.0]], wall_s=[90.0, 120.0, 150.0])
+    assert plot.main(["rates", str(tmp_path / "cars_4"), "--window", "2",
+                      "--csv", str(tmp_path / "r.csv")]) == 0
+    (row,) = csv.DictReader(open(tmp_path / "r.csv"))
+    assert row["run"] == "cars_4" and int(row["steps"]) == 1500
+    np.testing.assert_allclose(float(row["hours_per_min"]), 60 * (1500 * 0.25 / 3600) / 150)
+    np.testing.assert_allclose(float(row["steady_hours_per_min"]), 60 * (1000 * 0.25 / 3600) / 60)
+    assert float(row["eval_distance_m"]) == 4.0          # mean of the last two rows
+    assert "| cars_4 | 1500 |" in capsys.readouterr().out
 
 
 def test_plot_without_runs_fails_clearly(tmp_path):

@@ -123,8 +123,10 @@ if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed,
   clock=${CLOCK:-transitions}
   for n in ${3:-1 16 256}; do
     run="cars_${clock}_$n"
+    chunk=$(( n >= 64 ? 100 : 500 ))  # many cars: shorter chunks, so a row lands every few seconds
     python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=1 --train.cars=$n \
-      --train.schedule-clock=$clock --no-progress --max-minutes="${2:-1.6}" \
+      --train.schedule-clock=$clock --train.chunk-steps=$chunk --no-progress \
+      --max-minutes="${2:-1.6}" \
       --train.checkpoint-every=800000 ${TRAIN_FLAGS:-} --out "runs/$run" 2>&1 \
       | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/$run.txt"
     # Each run's logs come back as soon as it ends: a call cut short keeps the runs before.

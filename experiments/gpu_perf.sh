@@ -5,7 +5,7 @@
 #   bash experiments/gpu_perf.sh one                      # one call: options, profile, baseline
 #   bash experiments/gpu_perf.sh one1; ... one2           # the same as two calls back to back
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
-#                                                         # (MIN 1.6: three runs fit one call;
+#                                                         # (MIN 1.2: three runs fit one call;
 #                                                         # CLOCK=steps: env-step schedules)
 #   bash experiments/gpu_perf.sh rows1; ... rows2         # the untimed rows: the action table, the
 #                                                         # bf16 planner kernel, seeds 1..128 (ours,
@@ -121,12 +121,16 @@ if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed,
   # CLOCK=transitions (default): the schedules count transitions, so every N explores alike per
   # hour of driving; CLOCK=steps: the paper's env-step schedules.
   clock=${CLOCK:-transitions}
+  min=${2:-1.2}
+  # --max-minutes counts from the end of the compile (~50 s cold) and stops after a chunk: a cap
+  # per run keeps one slow run from taking the call's later runs with it.
+  cap=$(awk "BEGIN{print int($min * 60 + 150)}")
   for n in ${3:-1 16 256}; do
     run="cars_${clock}_$n"
     chunk=$(( n >= 64 ? 100 : 500 ))  # many cars: shorter chunks, so a row lands every few seconds
-    python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=1 --train.cars=$n \
-      --train.schedule-clock=$clock --train.chunk-steps=$chunk --no-progress \
-      --max-minutes="${2:-1.6}" \
+    timeout -k 30 $cap python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=1 \
+      --train.cars=$n --train.schedule-clock=$clock --train.chunk-steps=$chunk --no-progress \
+      --max-minutes="$min" \
       --train.checkpoint-every=800000 ${TRAIN_FLAGS:-} --out "runs/$run" 2>&1 \
       | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/$run.txt"
     # Each run's logs come back as soon as it ends: a call cut short keeps the runs before.

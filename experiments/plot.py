@@ -4,8 +4,9 @@
     python -m experiments.plot grid runs/grid --out grid.png
     python -m experiments.plot rates runs/a runs/b [--csv rates.csv]
 
-Rates: hours of driving per wall-minute of each run (seed 0's log), over the whole run and after
-its first chunk (which holds the compile), with the last eval distance of the moving average.
+Rates: hours of driving per wall-minute of each run (seed 0's log; the run's clock starts after
+the compile), over the whole run and after its first row, with the last eval distance of the
+moving average.
 
 Curves: evaluation distance before a crash (metres actually driven; ``--metric eval_steps`` for
 steps survived) against hours of driving, a moving average over chunks, mean ± std over seeds.
@@ -93,9 +94,9 @@ def curves(args) -> None:
 
 
 def run_rates(run: Path, window: int = 10) -> dict:
-    """One run's driving rate from seed 0's progress.csv: hours and wall seconds at its last row,
-    hours per wall-minute over the run and after the first row (steady state, no compile), and
-    the last moving-average eval distance (metres)."""
+    """One run's driving rate from seed 0's progress.csv: hours and wall seconds (from the end of
+    the compile) at its last row, hours per wall-minute over the run and after the first row
+    (steady state), and the last moving-average eval distance (metres)."""
     rows = read_progress(run / "seed_0" / "progress.csv")
     if not rows:
         raise SystemExit(f"error: no progress.csv under {run / 'seed_0'}")

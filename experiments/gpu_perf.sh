@@ -127,10 +127,14 @@ if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed,
   cap=$(awk "BEGIN{print int($min * 60 + 150)}")
   for n in ${3:-1 16 256}; do
     run="cars_${clock}_$n"
-    chunk=$(( n >= 64 ? 100 : 500 ))  # many cars: shorter chunks, so a row lands every few seconds
+    # Many cars: shorter chunks, so a row lands every few seconds, and the planner's LSTM inputs
+    # per step (the same numbers), as precomputed for all H steps of 257 x 4096 sequences they
+    # would take ~26 GB.
+    chunk=500 big=""
+    if [ "$n" -ge 64 ]; then chunk=100 big="--model.lstm-inputs=per_step"; fi
     timeout -k 30 $cap python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=1 \
       --train.cars=$n --train.schedule-clock=$clock --train.chunk-steps=$chunk --no-progress \
-      --max-minutes="$min" \
+      --max-minutes="$min" $big \
       --train.checkpoint-every=800000 ${TRAIN_FLAGS:-} --out "runs/$run" 2>&1 \
       | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/$run.txt"
     # Each run's logs come back as soon as it ends: a call cut short keeps the runs before.

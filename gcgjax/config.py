@@ -175,7 +175,8 @@ class TrainConfig:
     """What ``random_steps``, ``learning_starts`` and the ``explore`` schedules count: env steps
     (the paper's reading), or transitions stored (steps × ``cars``), so that runs with different
     ``cars`` explore alike per hour of driving. The same when ``cars`` is 1. Read by the
-    synchronous loop; fleet actors (``gcgjax.fleet``) count their own steps."""
+    synchronous loop; the fleet (``gcgjax.fleet``) always counts transitions (the learner's,
+    received from all its cars), as it runs one round of updates per transition."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""
     chunk_steps: int = 500

@@ -111,8 +111,11 @@ class Trainer:
 
     def clock(self, step):
         """What the schedules read at env step ``step`` (int or i32[]): the step, or the
-        transitions stored before it (``train.schedule_clock``)."""
-        return step * self.cars if self.cfg.train.schedule_clock == "transitions" else step
+        transitions stored before it (``train.schedule_clock``; f32, as thousands of cars times
+        the paper's 8e5 steps overflow int32)."""
+        if self.cfg.train.schedule_clock == "transitions":
+            return jnp.asarray(step, jnp.float32) * self.cars
+        return step
 
     def act(self, c: Carry, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Actions f32[N, A] of the training cars (explored), f32[A] of the eval car (greedy), and

@@ -74,8 +74,8 @@ def test_curves_and_grid_figures_are_written(tmp_path):
     assert (tmp_path / "g.png").stat().st_size > 1000
 
 
-def test_rates_give_hours_per_wall_minute_overall_and_after_the_first_chunk(tmp_path, capsys):
-    # rows every 500 steps = 500 * 0.25 s = 1/28.8 h of driving; wall 90 s (compile), 120, 150
+def test_rates_give_hours_per_wall_minute_overall_and_after_the_first_row(tmp_path, capsys):
+    # rows every 500 steps = 500 * 0.25 s = 1/28.8 h of driving, at 90, 120 and 150 s of wall clock
     _fake_run(tmp_path / "cars_4", [[1.0, 2.0, 6.0]], wall_s=[90.0, 120.0, 150.0])
     assert plot.main(["rates", str(tmp_path / "cars_4"), "--window", "2",
                       "--csv", str(tmp_path / "r.csv")]) == 0

@@ -4,7 +4,7 @@
     python -m experiments.plot grid runs/grid --out grid.png
     python -m experiments.plot rates runs/a runs/b [--csv rates.csv]
 
-Rates: hours of driving per wall-minute of each run (seed 0's log; the run's clock starts after
+Rates: hours of driving per wall-minute of each run (its first seed's log; the clock starts after
 the compile), over the whole run and after its first row, with the last eval distance of the
 moving average.
 
@@ -94,16 +94,16 @@ def curves(args) -> None:
 
 
 def run_rates(run: Path, window: int = 10) -> dict:
-    """One run's driving rate from seed 0's progress.csv: hours and wall seconds (from the end of
-    the compile) at its last row, hours per wall-minute over the run and after the first row
-    (steady state), and the last moving-average eval distance (metres)."""
-    rows = read_progress(run / "seed_0" / "progress.csv")
-    if not rows:
-        raise SystemExit(f"error: no progress.csv under {run / 'seed_0'}")
+    """One run's driving rate from its first seed's progress.csv (the seeds of a run share one
+    clock): hours and wall seconds (from the end of the compile) at its last row, hours per
+    wall-minute over the run and after the first row (steady state), and that seed's last
+    moving-average eval distance (metres)."""
+    _, curve = seed_curves(run, "eval_distance_m", window)  # fails clearly without a log
+    rows = next(r for d in sorted(run.glob("seed_*"))  # seed_curves' first seed
+                if (r := read_progress(d / "progress.csv")))
     h = [float(r["hours"]) for r in rows]
     w = [float(r["wall_s"]) for r in rows]
     steady = 60 * (h[-1] - h[0]) / (w[-1] - w[0]) if len(rows) > 1 and w[-1] > w[0] else float("nan")
-    _, curve = seed_curves(run, "eval_distance_m", window)
     return dict(run=run.name, steps=int(rows[-1]["step"]), hours=h[-1], wall_s=w[-1],
                 hours_per_min=60 * h[-1] / w[-1], steady_hours_per_min=steady,
                 eval_distance_m=float(curve[0, -1]))

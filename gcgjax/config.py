@@ -9,6 +9,8 @@ Validation happens when a value is built (``__post_init__``): an impossible comb
 from __future__ import annotations
 
 import dataclasses
+import functools
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
 
@@ -280,15 +282,25 @@ def _check_schedule(name: str, points: Schedule) -> None:
         _fail(name, f"values must be >= 0, got {points!r}")
 
 
+@functools.cache
+def _hints(cls) -> dict:
+    return typing.get_type_hints(cls)
+
+
+def _check_choices(obj, prefix: str = "") -> None:
+    """Every ``Literal`` field of ``obj`` and its sub-configs holds one of its choices: the
+    annotation is the one list of them."""
+    for f in dataclasses.fields(obj):
+        value, hint = getattr(obj, f.name), _hints(type(obj))[f.name]
+        if dataclasses.is_dataclass(value):
+            _check_choices(value, f"{prefix}{f.name}.")
+        elif typing.get_origin(hint) is Literal and value not in typing.get_args(hint):
+            choices = ", ".join(repr(x) for x in typing.get_args(hint))
+            _fail(prefix + f.name, f"must be one of {choices}, got {value!r}")
+
+
 def _check(c: Config) -> None:
-    if c.output not in ("collision", "value"):
-        _fail("output", f"must be 'collision' or 'value', got {c.output!r}")
-    if c.loss not in ("ce", "mse"):
-        _fail("loss", f"must be 'ce' or 'mse', got {c.loss!r}")
-    if c.window_end not in ("extend", "clip"):
-        _fail("window_end", f"must be 'extend' or 'clip', got {c.window_end!r}")
-    if c.policy not in ("planner", "random"):
-        _fail("policy", f"must be 'planner' or 'random', got {c.policy!r}")
+    _check_choices(c)
     if c.horizon < 1:
         _fail("horizon", f"must be >= 1, got {c.horizon}")
     if c.label_horizon is not None:
@@ -309,16 +321,10 @@ def _check(c: Config) -> None:
     if c.nstep_average and not (c.output == "value" and c.horizon == 1 and c.label_steps > 1):
         _fail("nstep_average", "averaging 1..N-step targets needs output='value', horizon=1 "
               "and label_horizon > 1")
-    if c.increasing_form not in ("relu_sum", "hazard"):
-        _fail("increasing_form", f"must be 'relu_sum' or 'hazard', got {c.increasing_form!r}")
-    if c.collision_mse_on not in ("raw", "sigmoid"):
-        _fail("collision_mse_on", f"must be 'raw' or 'sigmoid', got {c.collision_mse_on!r}")
     if c.increasing and c.increasing_form == "hazard" and c.loss == "mse" \
             and c.collision_mse_on == "raw":
         _fail("increasing_form", "the cumulative hazard is a logit; with loss='mse' it needs "
               "collision_mse_on='sigmoid'")
-    if c.value_estimate not in ("mean", "final"):
-        _fail("value_estimate", f"must be 'mean' or 'final', got {c.value_estimate!r}")
     if c.value_estimate == "final" and c.output != "value":
         _fail("value_estimate", "Q_{H-1} is a value-model estimate; needs output='value'")
     if c.target_horizon is not None:
@@ -343,25 +349,8 @@ def _check(c: Config) -> None:
     if len(m.action_fc) == 0:
         _fail("model.action_fc", "needs at least one layer (its width is the LSTM input)")
     _positive("model.lstm_units", m.lstm_units)
-    if m.conv_impl not in ("einsum", "lax"):
-        _fail("model.conv_impl", f"must be 'einsum' or 'lax', got {m.conv_impl!r}")
-    if m.lstm_inputs not in ("precompute", "per_step"):
-        _fail("model.lstm_inputs", f"must be 'precompute' or 'per_step', got {m.lstm_inputs!r}")
-    for name in ("planner_kernel", "lstm_kernel"):
-        if getattr(m, name) not in ("auto", "pallas", "xla"):
-            _fail(f"model.{name}", f"must be auto|pallas|xla, got {getattr(m, name)!r}")
-    if m.planner_dtype not in ("float32", "bfloat16"):
-        _fail("model.planner_dtype", f"must be float32|bfloat16, got {m.planner_dtype!r}")
-    if m.planner_inputs not in ("direct", "table"):
-        _fail("model.planner_inputs", f"must be direct|table, got {m.planner_inputs!r}")
-    if m.lstm_squash not in ("tanh", "none"):
-        _fail("model.lstm_squash", f"must be 'tanh' or 'none', got {m.lstm_squash!r}")
-    if m.matmul_precision not in ("default", "high", "highest"):
-        _fail("model.matmul_precision", f"must be default|high|highest, got {m.matmul_precision!r}")
 
     p = c.planner
-    if p.kind not in ("random_shooting", "cem"):
-        _fail("planner.kind", f"must be 'random_shooting' or 'cem', got {p.kind!r}")
     for name in ("num_samples", "cem_init_samples", "cem_samples", "cem_elites", "target_samples"):
         _positive(f"planner.{name}", getattr(p, name))
     if p.cem_iters < 0:
@@ -376,10 +365,6 @@ def _check(c: Config) -> None:
     _positive("optim.clip_norm", o.clip_norm)
     if o.weight_decay < 0:
         _fail("optim.weight_decay", f"must be >= 0, got {o.weight_decay}")
-    if o.clip not in ("per_tensor", "global"):
-        _fail("optim.clip", f"must be 'per_tensor' or 'global', got {o.clip!r}")
-    if o.decay_on not in ("kernels", "all"):
-        _fail("optim.decay_on", f"must be 'kernels' or 'all', got {o.decay_on!r}")
 
     _check_schedule("explore.gaussian_sigma", c.explore.gaussian_sigma)
     _check_schedule("explore.epsilon", c.explore.epsilon)
@@ -393,10 +378,6 @@ def _check(c: Config) -> None:
     for name in ("random_steps", "learning_starts"):
         if getattr(t, name) < 0:
             _fail(f"train.{name}", f"must be >= 0, got {getattr(t, name)}")
-    if t.env_mode not in ("lifelong", "reset"):
-        _fail("train.env_mode", f"must be 'lifelong' or 'reset', got {t.env_mode!r}")
-    if t.schedule_clock not in ("steps", "transitions"):
-        _fail("train.schedule_clock", f"must be 'steps' or 'transitions', got {t.schedule_clock!r}")
 
 
 # ------------------------------------------------------------------ (de)serialisation

@@ -144,3 +144,26 @@ def test_tyro_parses_config():
     c = tyro.cli(Config, args=["--horizon", "4", "--planner.num-samples", "64",
                                "--output", "value", "--loss", "mse"])
     assert (c.horizon, c.planner.num_samples, c.output) == (4, 64, "value")
+
+
+def test_every_choice_field_rejects_a_value_outside_its_choices():
+    """The Literal annotations are the one list of choices: each such field, at the top level or
+    in a sub-config, refuses a value outside it and names itself."""
+    import dataclasses
+    import typing
+    base = Config()
+    checked = 0
+    for sub in [None] + [f.name for f in dataclasses.fields(base)
+                         if dataclasses.is_dataclass(getattr(base, f.name))]:
+        obj = base if sub is None else getattr(base, sub)
+        for f, hint in typing.get_type_hints(type(obj)).items():
+            if typing.get_origin(hint) is not typing.Literal:
+                continue
+            # a sub-config is checked as part of its Config, not on its own
+            kw = {f: "nonsense"} if sub is None else {
+                sub: dataclasses.replace(obj, **{f: "nonsense"})}
+            name = f if sub is None else f"{sub}.{f}"
+            with pytest.raises(ValueError, match=rf"`{name}`: must be one of"):
+                Config(**kw)
+            checked += 1
+    assert checked == 20

@@ -31,12 +31,7 @@ def measure(cfgs, seeds: int, chunk: int, repeats: int) -> dict:
     values = lanes.stack(cfgs, member_of_lane) if len(cfgs) > 1 else {}
     tr = Trainer(cfgs[0])
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(list(range(seeds)) * len(cfgs)))
-    if values:
-        fn = jax.jit(lambda c, v: jax.vmap(lambda cc, vv: tr.run_chunk(cc, chunk, vv))(c, v),
-                     donate_argnums=0)
-    else:
-        fn = jax.jit(lambda c, v: jax.vmap(lambda cc: tr.run_chunk(cc, chunk))(c),
-                     donate_argnums=0)
+    fn = jax.jit(lambda c, v: tr.run_lanes(c, chunk, v), donate_argnums=0)
     t0 = time.perf_counter()
     compiled = fn.lower(carry, values).compile()
     t_compile = time.perf_counter() - t0

@@ -4,8 +4,9 @@
     python -m experiments.bench_step --seeds 1 3 8                    # paper sizes, on a GPU
     python -m experiments.bench_step --preset tiny --seeds 1 2        # quick, on CPU
     python -m experiments.bench_step --seeds 3 --updates 0 1 4        # the update's share
+    python -m experiments.bench_step --seeds 16 --eval-every 1 4      # the eval car's share
 
-Prints one row per (seeds, updates, K) and a JSON line (prefix ``json:``) with the same numbers,
+Prints one row per (seeds, updates, K, eval_every) and a JSON line (prefix ``json:``) with the same numbers,
 so a shell loop over XLA flags can collect them. ``--updates`` / ``--samples`` override the
 variant's updates per step and planner K for ablations (what a part of the step costs is the
 difference of two rows). ``--trace DIR`` writes a jax.profiler trace of one timed chunk.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import statistics
 import time
@@ -59,7 +61,7 @@ def build(cfg, seeds: int, chunk: int, learn: bool = True):
     tr = Trainer(cfg)
     tr.learns = tr.learns and learn
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
-    fn = jax.jit(jax.vmap(lambda c: tr.run_chunk(c, chunk)), donate_argnums=0)
+    fn = jax.jit(lambda c: tr.run_lanes(c, chunk), donate_argnums=0)
     t0 = time.perf_counter()
     compiled = fn.lower(carry).compile()
     t_compile = time.perf_counter() - t0
@@ -102,6 +104,8 @@ def main(argv=None) -> None:
                    help="updates per step (default: the variant's; 0: no update graph)")
     p.add_argument("--samples", type=int, nargs="+", default=[None],
                    help="planner K (default: the variant's)")
+    p.add_argument("--eval-every", type=int, nargs="+", default=[1],
+                   help="the eval car drives one step in M (train.eval_every; 1: every step)")
     add_model_flags(p)
     p.add_argument("--chunk", type=int, default=100)
     p.add_argument("--repeats", type=int, default=5)
@@ -114,25 +118,20 @@ def main(argv=None) -> None:
     print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}, variant "
           f"{a.variant}, H={base.horizon}, batch {base.train.batch_size}, precision "
           f"{base.model.matmul_precision}, lstm_inputs {base.model.lstm_inputs}", flush=True)
-    print(f"{'seeds':>5} {'upd':>4} {'K':>6} {'step ms':>9} {'±':>7} {'steps/s/seed':>13} "
+    print(f"{'seeds':>5} {'upd':>4} {'K':>6} {'evalM':>5} {'step ms':>9} {'±':>7} {'steps/s/seed':>13} "
           f"{'step-seeds/s':>13} {'compile s':>10}", flush=True)
-    for s in a.seeds:
-        for u in a.updates:
-            for k in a.samples:
-                cfg = base
-                if u:
-                    cfg = dataclasses.replace(cfg, train=dataclasses.replace(
-                        cfg.train, updates_per_step=u))
-                if k is not None:
-                    cfg = dataclasses.replace(cfg, planner=dataclasses.replace(
-                        cfg.planner, num_samples=k))
-                r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
-                r.update(tag=a.tag, device=dev.device_kind, variant=a.variant,
-                         **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})
-                print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {r['step_ms']:>9.3f} "
-                      f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "
-                      f"{r['compile_s']:>10.1f}", flush=True)
-                print("json: " + json.dumps(r), flush=True)
+    for s, u, k, m in itertools.product(a.seeds, a.updates, a.samples, a.eval_every):
+        t = dataclasses.replace(base.train, eval_every=m, **({"updates_per_step": u} if u else {}))
+        cfg = dataclasses.replace(base, train=t)
+        if k is not None:
+            cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, num_samples=k))
+        r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
+        r.update(tag=a.tag, device=dev.device_kind, variant=a.variant, eval_every=m,
+                 **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})
+        print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {m:>5} {r['step_ms']:>9.3f} "
+              f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "
+              f"{r['compile_s']:>10.1f}", flush=True)
+        print("json: " + json.dumps(r), flush=True)
 
 
 if __name__ == "__main__":

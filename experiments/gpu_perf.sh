@@ -7,8 +7,9 @@
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
 #                                                         # (MIN 1.2: three runs fit one call;
 #                                                         # CLOCK=steps: env-step schedules)
-#   bash experiments/gpu_perf.sh rows1; ... rows2         # the untimed rows: the action table, the
-#                                                         # bf16 planner kernel, seeds 1..128 (ours,
+#   bash experiments/gpu_perf.sh rows1; ... rows2         # the untimed rows: the eval car on 1 step
+#                                                         # in 4, the action table, the bf16
+#                                                         # planner kernel, seeds 1..128 (ours,
 #                                                         # dql), the packed grid
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
@@ -48,7 +49,7 @@ best_flags() {  # the fastest finite bench row of $OUT/bench.txt as CLI flags (b
 import json, re, sys
 rows = [json.loads(l[6:]) for l in open(sys.argv[1]) if l.startswith("json: ")]
 rows = [r for r in rows if r["finite"] and r["seeds"] == 3 and r["updates"] == 4
-        and not r["tag"].startswith("base")]
+        and r.get("eval_every", 1) == 1 and not r["tag"].startswith("base")]
 try:
     text = open(sys.argv[2]).read()
 except OSError:
@@ -63,9 +64,11 @@ print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.planner-inputs={b.get('planner_inputs', 'direct')}")
 PY
 }
-untimed_3() {  # the default at 3 seeds, then the options it was not yet timed against: the
-  # action table, and the bf16 planner kernel with the array-op LSTM (the fastest planner measured)
+untimed_3() {  # the default at 3 seeds, then the options it was not yet timed against: the eval
+  # car on one step in 4 (3 and 16 seeds), the action table, and the bf16 planner kernel with the
+  # array-op LSTM (the fastest planner measured)
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  bench ev4 150 "" -- --seeds 3 16 --eval-every 4 --repeats 3 --chunk 50
   bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
   bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
     --planner-dtype bfloat16

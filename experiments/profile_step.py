@@ -166,7 +166,7 @@ def main(argv=None) -> None:
     if a.static:
         tr = Trainer(cfg)
         carry = jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds)))
-        hlo = jax.jit(jax.vmap(lambda c: tr.run_chunk(c, a.chunk))).lower(carry).compile()
+        hlo = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile()
         n = static_counts(hlo.as_text())
         text = (f"device: {jax.devices()[0].device_kind}, {a.variant}, preset {a.preset}, seeds "
                 f"{a.seeds}, planner_inputs {cfg.model.planner_inputs}: top-level instructions of the compiled chunk (loop body = one step) "

@@ -179,6 +179,11 @@ class TrainConfig:
     ``cars`` explore alike per hour of driving. The same when ``cars`` is 1. Read by the
     synchronous loop; the fleet (``gcgjax.fleet``) always counts transitions (the learner's,
     received from all its cars), as it runs one round of updates per transition."""
+    eval_every: int = 1
+    """M: the eval car drives one step every M env steps (steps 0, M, 2M, ...; 1, the default:
+    every step). M > 1 plans for it on one step in M only: the same evaluation (whole greedy
+    episodes in the reset world, params fixed per episode) at 1/M of its cost, with M times fewer
+    episodes per hour of driving."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""
     chunk_steps: int = 500
@@ -373,7 +378,7 @@ def _check(c: Config) -> None:
 
     t = c.train
     for name in ("total_steps", "updates_per_step", "batch_size", "target_update_every",
-                 "replay_capacity", "chunk_steps", "checkpoint_every", "cars"):
+                 "replay_capacity", "chunk_steps", "checkpoint_every", "cars", "eval_every"):
         _positive(f"train.{name}", getattr(t, name))
     for name in ("random_steps", "learning_starts"):
         if getattr(t, name) < 0:

@@ -85,9 +85,7 @@ class Runner:
         values = self.values
 
         def chunk(c):
-            if not values:
-                return jax.vmap(lambda cc: self.trainer.run_chunk(cc, num_steps))(c)
-            return jax.vmap(lambda cc, lv: self.trainer.run_chunk(cc, num_steps, lv))(c, values)
+            return self.trainer.run_lanes(c, num_steps, values)
 
         fn = jax.jit(chunk, in_shardings=self.sharding, out_shardings=self.sharding,
                      donate_argnums=0)

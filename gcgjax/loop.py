@@ -6,7 +6,8 @@ of env steps; the Python driver (``gcgjax.train``) vmaps it over seeds, logs and
 between chunks.
 
 An eval car drives alongside the training car in the reset-mode world with no exploration: one
-eval step per training step, so evaluation never stalls learning. As in the reference (which ran
+eval step per training step (or per ``train.eval_every`` steps), so evaluation never stalls
+learning. As in the reference (which ran
 whole eval episodes with the params of the moment they began), the eval car's params are fixed for
 its whole episode: ``Carry.eval_params`` is the copy taken when its episode started, refreshed by a
 select when it ends (``docs/design.md``, "Evaluation").
@@ -117,34 +118,54 @@ class Trainer:
             return jnp.asarray(step, jnp.float32) * self.cars
         return step
 
-    def act(self, c: Carry, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def eval_turn(self, now) -> jax.Array | None:
+        """Whether the eval car drives at env step ``now`` (bool[]); None when it drives every
+        step (``train.eval_every`` 1: no branch in the program)."""
+        m = self.cfg.train.eval_every
+        return None if m == 1 else jnp.asarray(now) % m == 0
+
+    def act(self, c: Carry, key: jax.Array,
+            eval_on: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Actions f32[N, A] of the training cars (explored), f32[A] of the eval car (greedy), and
-        the plans f32[N + 1, H, A]."""
+        the plans f32[N + 1, H, A]. ``eval_on`` (``eval_turn``) False: the eval car is not planned
+        for; its action is then meaningless and its last plan kept."""
         cfg, n = self.cfg, self.cars
         k_plan, k_explore, k_random = jax.random.split(key, 3)
         if cfg.policy == "random":
             p = planner.random_plan(cfg, n + 1, k_plan)
             return p.action[:n], p.action[n], p.sequence
-        cars, ev = self._plan(c, k_plan)
+        cars, ev = self._plan(c, k_plan, eval_on)
         clock = self.clock(c.step)
         explored = planner.explore(cfg, cars.action, clock, k_explore)
         uniform = jax.random.uniform(k_random, explored.shape, minval=-1.0, maxval=1.0)
         action = jnp.where(clock < cfg.train.random_steps, uniform, explored)
         return action, ev.action[0], jnp.concatenate([cars.sequence, ev.sequence])
 
-    def _plan(self, c: Carry, key: jax.Array) -> tuple[planner.PlanResult, planner.PlanResult]:
+    def _plan(self, c: Carry, key: jax.Array,
+              eval_on: jax.Array | None) -> tuple[planner.PlanResult, planner.PlanResult]:
         """Plans of the training cars (current params; batch N) and of the eval car (its
-        episode's params; batch 1)."""
+        episode's params; batch 1), or, where ``eval_on`` is False, the eval car's last plan."""
         cfg, n = self.cfg, self.cars
         keys = jax.random.split(key, 2)
         plan = lambda pr, o, k, prev: planner.plan(cfg, self.graph, pr, o, k, prev)
-        if n == 1:  # one call vmapped over the two (params, obs) pairs: half the kernel launches
-            params = jax.tree.map(lambda a, b: jnp.stack([a, b]), c.train.params, c.eval_params)
-            obs = jnp.stack([c.car.obs, c.eval_car.obs[None]])          # [2, 1, h, w, F]
-            p = jax.vmap(plan)(params, obs, keys, c.plan[:, None])
-            return jax.tree.map(lambda x: x[0], p), jax.tree.map(lambda x: x[1], p)
-        return (plan(c.train.params, c.car.obs, keys[0], c.plan[:n]),
-                plan(c.eval_params, c.eval_car.obs[None], keys[1], c.plan[n:]))
+
+        def both():
+            if n == 1:  # one call vmapped over the two (params, obs) pairs: half the launches
+                params = jax.tree.map(lambda a, b: jnp.stack([a, b]), c.train.params,
+                                      c.eval_params)
+                obs = jnp.stack([c.car.obs, c.eval_car.obs[None]])      # [2, 1, h, w, F]
+                p = jax.vmap(plan)(params, obs, keys, c.plan[:, None])
+                return jax.tree.map(lambda x: x[0], p), jax.tree.map(lambda x: x[1], p)
+            return (plan(c.train.params, c.car.obs, keys[0], c.plan[:n]),
+                    plan(c.eval_params, c.eval_car.obs[None], keys[1], c.plan[n:]))
+
+        def cars_only():  # the same key and numbers for the training cars as in both()
+            kept = planner.PlanResult(c.plan[n:, 0], c.plan[n:], jnp.zeros((1,), jnp.float32))
+            return plan(c.train.params, c.car.obs, keys[0], c.plan[:n]), kept
+
+        # A real branch only where eval_on is unbatched (``run_lanes``); under a batched one
+        # vmap runs both and selects, which is still correct.
+        return both() if eval_on is None else jax.lax.cond(eval_on, both, cars_only)
 
     def learn(self, c: Carry, replay: ReplayState, key: jax.Array):
         """``updates_per_step`` gradient steps on fresh minibatches, gated by the schedule."""
@@ -169,15 +190,20 @@ class Trainer:
         train = learner.maybe_update_target(train, (c.step + 1) % t.target_update_every == 0)
         return train, gate, {k: jnp.where(gate, v.mean(), 0.0) for k, v in ms.items()}
 
-    def step(self, c: Carry) -> tuple[Carry, StepLog]:
-        """One step of Alg. 1 for one seed (all its training cars)."""
+    def step(self, c: Carry, now=None) -> tuple[Carry, StepLog]:
+        """One step of Alg. 1 for one seed (all its training cars). ``now``: this env step as
+        every lane has it (``run_lanes``, unbatched), for the eval car's turn; default
+        ``c.step``."""
         key, k_act, k_learn = jax.random.split(c.key, 3)
+        eval_on = self.eval_turn(c.step if now is None else now)
         # Named scopes label each kernel's part of the step in a profile (experiments.profile_step).
         with jax.named_scope("plan"):
-            action, eval_action, plans = self.act(c, k_act)
+            action, eval_action, plans = self.act(c, k_act, eval_on)
         with jax.named_scope("env"):
             car = jax.vmap(self.env.step)(c.car, action)
-            eval_car = self.eval_env.step(c.eval_car, eval_action)
+            drive = lambda: self.eval_env.step(c.eval_car, eval_action)
+            eval_car = drive() if eval_on is None else jax.lax.cond(eval_on, drive,
+                                                                    lambda: c.eval_car)
         with jax.named_scope("replay"):
             replay = self.replay.add_cars(c.replay, c.car.frame, c.car.first, action, car.reward,
                                           car.crash, car.done)
@@ -188,11 +214,13 @@ class Trainer:
                 train, updated, metrics = self.learn(c, replay, k_learn)
         # The eval car's next episode starts with the params of now; until then they stay fixed.
         ended = jnp.asarray(eval_car.done, bool)
+        if eval_on is not None:  # a car standing still ends nothing (its done is last turn's)
+            ended = ended & eval_on
         with jax.named_scope("eval_params"):
             eval_params = jax.tree.map(lambda new, old: jnp.where(ended, new, old), train.params,
                                        c.eval_params)
         log = StepLog(car.reward, car.crash, car.done, car.ep_steps, car.ep_distance,
-                      eval_car.done, eval_car.ep_steps, eval_car.ep_distance, updated, **metrics)
+                      ended, eval_car.ep_steps, eval_car.ep_distance, updated, **metrics)
         return Carry(train, eval_params, car, eval_car, plans, replay, key, c.step + 1), log
 
     def for_lane(self, values) -> "Trainer":
@@ -205,11 +233,26 @@ class Trainer:
         t.graph = Graph(t.cfg)
         return t
 
-    def run_chunk(self, c: Carry, num_steps: int, lane=None) -> tuple[Carry, StepLog]:
+    def run_chunk(self, c: Carry, num_steps: int, lane=None,
+                  start=None) -> tuple[Carry, StepLog]:
         """``num_steps`` steps of one seed under ``lax.scan``; logs stacked on axis 0. ``lane``:
-        the decisions of one packed lane (``for_lane``), None for a plain run."""
+        the decisions of one packed lane (``for_lane``), None for a plain run. ``start``: the
+        chunk's first env step as all lanes have it (``run_lanes``), default ``c.step``."""
         t = self.for_lane(lane)
-        return jax.lax.scan(lambda cc, _: t.step(cc), c, None, length=num_steps)
+        if self.cfg.train.eval_every == 1:
+            return jax.lax.scan(lambda cc, _: t.step(cc), c, None, length=num_steps)
+        first = c.step if start is None else start
+        return jax.lax.scan(lambda cc, i: t.step(cc, first + i), c, jnp.arange(num_steps))
+
+    def run_lanes(self, c: Carry, num_steps: int, values=None) -> tuple[Carry, StepLog]:
+        """``run_chunk`` vmapped over lanes (seeds, or packed (run, seed) pairs): ``c`` has a
+        leading lane axis, ``values`` is None or the packed lanes' decisions ({name: i32[L]}).
+        Lanes run in step (they start together), so lane 0's step tells every lane's: the eval
+        car's turn is then unbatched and a real branch, not both branches and a select."""
+        start = c.step[0]
+        if not values:
+            return jax.vmap(lambda cc: self.run_chunk(cc, num_steps, start=start))(c)
+        return jax.vmap(lambda cc, lv: self.run_chunk(cc, num_steps, lv, start))(c, values)
 
 
 def seed_keys(seeds) -> jax.Array:

@@ -40,6 +40,7 @@ def test_derived_sizes():
     (dict(train=TrainConfig(batch_size=0)), "`train.batch_size`"),
     (dict(train=TrainConfig(learning_starts=-1)), "`train.learning_starts`"),
     (dict(train=TrainConfig(schedule_clock="hours")), "`train.schedule_clock`"),
+    (dict(train=TrainConfig(eval_every=0)), "`train.eval_every`"),
     (dict(planner=PlannerConfig(cem_elites=300)), "`planner.cem_elites`"),
     (dict(planner=PlannerConfig(num_samples=0)), "`planner.num_samples`"),
     (dict(planner=PlannerConfig(kind="mppi")), "`planner.kind`"),

@@ -135,3 +135,41 @@ def test_the_transitions_clock_ends_the_random_phase_cars_times_sooner():
         got, _, _ = jax.jit(tr.act)(c, key)
         uniform = jax.random.uniform(jax.random.split(key, 3)[2], got.shape, minval=-1.0, maxval=1.0)
         assert np.allclose(np.asarray(got), np.asarray(uniform)) == random_phase, clock
+
+
+def test_eval_every_drives_the_eval_car_one_step_in_m_and_changes_nothing_else():
+    """eval_every=3: the eval car drives on env steps 0, 3, 6, ... only, whatever the chunks
+    (10 + 14 steps equal one chunk of 24), and ends no episode between its turns; the training
+    cars, replay and learner get the numbers of eval_every=1 (same keys and planning for them)."""
+    import numpy as np
+    from gcgjax.driver import Runner
+
+    def run(every, chunks):
+        cfg = _cars_cfg(1, eval_every=every)
+        runner = Runner(cfg, [0, 1])
+        c, logs = runner.init(), []
+        for n in chunks:
+            c, log = runner.chunk(c, n)
+            logs.append(jax.device_get(log))
+        return c, jax.tree.map(lambda *x: np.concatenate(x, axis=1), *logs), runner
+
+    every1, _, _ = run(1, [24])
+    once, log, runner = run(3, [24])
+    split, _, _ = run(3, [10, 14])
+    for a, b in zip(jax.tree.leaves(once), jax.tree.leaves(split)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.asarray(once.eval_car.t).tolist() == [8, 8] and int(every1.eval_car.t[0]) == 24
+    off = np.arange(24) % 3 != 0
+    assert not log.eval_done[:, off].any()
+    np.testing.assert_allclose(np.asarray(once.car.pose), np.asarray(every1.car.pose), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(once.replay.actions), np.asarray(every1.replay.actions),
+                               atol=1e-5)
+    for a, b in zip(jax.tree.leaves(once.train.params), jax.tree.leaves(every1.train.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    assert bool(log.updated[0, -1])
+    # The turn is read from lane 0's step, unbatched: the program branches (the eval car's plan
+    # is skipped on its off steps) rather than running both branches and selecting.
+    spec = runner._spec(runner.init())
+    lanes_text = jax.jit(lambda c: runner.trainer.run_lanes(c, 3)).lower(spec).as_text()
+    batched = jax.jit(jax.vmap(lambda c: runner.trainer.run_chunk(c, 3))).lower(spec).as_text()
+    assert "stablehlo.case" in lanes_text and "stablehlo.case" not in batched

@@ -1,7 +1,7 @@
 """The Python outer loop of a run: compile, run chunks of scanned steps, log, checkpoint, resume.
 
-Only this file does I/O; the learning itself is ``gcgjax.loop.Trainer.run_chunk`` vmapped over
-seeds (and sharded over devices when there are several). ``run`` takes a ``Config`` and the run's
+Only this file does I/O; the learning itself is ``gcgjax.loop.Trainer.run_lanes`` (``run_chunk``
+vmapped over seeds), sharded over devices when there are several. ``run`` takes a ``Config`` and the run's
 ``RunOptions``; it never parses flags. ``run_packed`` runs several runs whose configs differ only
 in the decisions of ``gcgjax.lanes.TRACED`` as one program: lanes = (run, seed) pairs vmapped
 together, each run writing its own folder exactly as ``run`` would (config.json, seed_<s>/,

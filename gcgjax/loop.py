@@ -2,15 +2,15 @@
 
 ``Trainer(cfg)`` holds the static parts (config, worlds, graph, replay sizes); its methods are pure
 functions of ``Carry`` (one seed's whole state). ``run_chunk`` scans ``Trainer.step`` over a chunk
-of env steps; the Python driver (``gcgjax.train``) vmaps it over seeds, logs and checkpoints
-between chunks.
+of env steps and ``run_lanes`` vmaps that over seeds; the Python driver (``gcgjax.driver``) logs
+and checkpoints between chunks.
 
 An eval car drives alongside the training car in the reset-mode world with no exploration: one
 eval step per training step (or per ``train.eval_every`` steps), so evaluation never stalls
-learning. As in the reference (which ran
-whole eval episodes with the params of the moment they began), the eval car's params are fixed for
-its whole episode: ``Carry.eval_params`` is the copy taken when its episode started, refreshed by a
-select when it ends (``docs/design.md``, "Evaluation").
+learning. As in the reference (which ran whole eval episodes with the params of the moment they
+began), the eval car's params are fixed for its whole episode: ``Carry.eval_params`` is the copy
+taken when its episode started, refreshed by a select when it ends (``docs/design.md``,
+"Evaluation").
 """
 from __future__ import annotations
 

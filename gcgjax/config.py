@@ -183,7 +183,7 @@ class TrainConfig:
     """M: the eval car drives one step every M env steps (steps 0, M, 2M, ...; 1, the default:
     every step). M > 1 plans for it on one step in M only: the same evaluation (whole greedy
     episodes in the reset world, params fixed per episode) at 1/M of its cost, with M times fewer
-    episodes per hour of driving."""
+    episodes per hour of driving. Read by the synchronous loop; the fleet evaluates at its end."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""
     chunk_steps: int = 500

@@ -148,6 +148,7 @@ class Trainer:
         cfg, n = self.cfg, self.cars
         keys = jax.random.split(key, 2)
         plan = lambda pr, o, k, prev: planner.plan(cfg, self.graph, pr, o, k, prev)
+        cars = lambda: plan(c.train.params, c.car.obs, keys[0], c.plan[:n])  # noqa: E731
 
         def both():
             if n == 1:  # one call vmapped over the two (params, obs) pairs: half the launches
@@ -156,12 +157,10 @@ class Trainer:
                 obs = jnp.stack([c.car.obs, c.eval_car.obs[None]])      # [2, 1, h, w, F]
                 p = jax.vmap(plan)(params, obs, keys, c.plan[:, None])
                 return jax.tree.map(lambda x: x[0], p), jax.tree.map(lambda x: x[1], p)
-            return (plan(c.train.params, c.car.obs, keys[0], c.plan[:n]),
-                    plan(c.eval_params, c.eval_car.obs[None], keys[1], c.plan[n:]))
+            return cars(), plan(c.eval_params, c.eval_car.obs[None], keys[1], c.plan[n:])
 
-        def cars_only():  # the same key and numbers for the training cars as in both()
-            kept = planner.PlanResult(c.plan[n:, 0], c.plan[n:], jnp.zeros((1,), jnp.float32))
-            return plan(c.train.params, c.car.obs, keys[0], c.plan[:n]), kept
+        def cars_only():  # the training cars' key and numbers are those of both()
+            return cars(), planner.PlanResult(c.plan[n:, 0], c.plan[n:], jnp.zeros((1,)))
 
         # A real branch only where eval_on is unbatched (``run_lanes``); under a batched one
         # vmap runs both and selects, which is still correct.

@@ -6,12 +6,13 @@
     python -m experiments.bench_step --seeds 3 --updates 0 1 4        # the update's share
     python -m experiments.bench_step --seeds 16 --eval-every 1 4      # the eval car's share
 
-Prints one row per (seeds, updates, K, eval_every) and a JSON line (prefix ``json:``) with the same numbers,
-so a shell loop over XLA flags can collect them. ``--updates`` / ``--samples`` override the
-variant's updates per step and planner K for ablations (what a part of the step costs is the
-difference of two rows). ``--trace DIR`` writes a jax.profiler trace of one timed chunk.
-Times: median of ``--repeats`` timed chunk calls after one compile-and-warm-up call; the carry is
-donated each call, as in the driver. A benchmark, not a test.
+Prints one row per (seeds, updates, K, eval_every) and a JSON line (prefix ``json:``) with the
+same numbers, so a shell loop over XLA flags can collect them. ``--updates`` / ``--samples`` /
+``--eval-every`` override the variant's updates per step, planner K and eval car schedule for
+ablations (what a part of the step costs is the difference of two rows). ``--trace DIR`` writes
+a jax.profiler trace of one timed chunk. Times: median of ``--repeats`` timed chunk calls after
+one compile-and-warm-up call; the carry is donated each call, as in the driver. A benchmark, not
+a test.
 """
 from __future__ import annotations
 
@@ -118,8 +119,8 @@ def main(argv=None) -> None:
     print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}, variant "
           f"{a.variant}, H={base.horizon}, batch {base.train.batch_size}, precision "
           f"{base.model.matmul_precision}, lstm_inputs {base.model.lstm_inputs}", flush=True)
-    print(f"{'seeds':>5} {'upd':>4} {'K':>6} {'evalM':>5} {'step ms':>9} {'±':>7} {'steps/s/seed':>13} "
-          f"{'step-seeds/s':>13} {'compile s':>10}", flush=True)
+    print(f"{'seeds':>5} {'upd':>4} {'K':>6} {'evalM':>5} {'step ms':>9} {'±':>7} "
+          f"{'steps/s/seed':>13} {'step-seeds/s':>13} {'compile s':>10}", flush=True)
     for s, u, k, m in itertools.product(a.seeds, a.updates, a.samples, a.eval_every):
         t = dataclasses.replace(base.train, eval_every=m, **({"updates_per_step": u} if u else {}))
         cfg = dataclasses.replace(base, train=t)

@@ -29,14 +29,18 @@ from gcgjax.logs import read_progress
 UNITS = {"eval_steps": "steps survived", "eval_distance_m": "metres driven"}
 
 
+def seed_logs(run: Path):
+    """The progress.csv rows of each seed of ``run`` that has any, in seed-folder order."""
+    for d in sorted(run.glob("seed_*")):
+        if rows := read_progress(d / "progress.csv"):
+            yield rows
+
+
 def seed_curves(run: Path, metric: str, window: int):
     """(hours f64[T], values f64[S, T]) over the seeds of one run; chunks without an eval episode
     carry the last value forward, then a trailing moving average of ``window`` chunks."""
     curves, hours = [], None
-    for d in sorted(run.glob("seed_*")):
-        rows = read_progress(d / "progress.csv")
-        if not rows:
-            continue
+    for rows in seed_logs(run):
         h = np.array([float(r["hours"]) for r in rows])
         v = np.array([float(r[metric]) if r[metric] else np.nan for r in rows])
         for i in range(1, len(v)):  # carry forward
@@ -99,8 +103,7 @@ def run_rates(run: Path, window: int = 10) -> dict:
     wall-minute over the run and after the first row (steady state), and that seed's last
     moving-average eval distance (metres)."""
     _, curve = seed_curves(run, "eval_distance_m", window)  # fails clearly without a log
-    rows = next(r for d in sorted(run.glob("seed_*"))  # seed_curves' first seed
-                if (r := read_progress(d / "progress.csv")))
+    rows = next(seed_logs(run))  # the seed of curve[0]
     h = [float(r["hours"]) for r in rows]
     w = [float(r["wall_s"]) for r in rows]
     steady = 60 * (h[-1] - h[0]) / (w[-1] - w[0]) if len(rows) > 1 and w[-1] > w[0] else float("nan")

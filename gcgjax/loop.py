@@ -238,8 +238,6 @@ class Trainer:
         the decisions of one packed lane (``for_lane``), None for a plain run. ``start``: the
         chunk's first env step as all lanes have it (``run_lanes``), default ``c.step``."""
         t = self.for_lane(lane)
-        if self.cfg.train.eval_every == 1:
-            return jax.lax.scan(lambda cc, _: t.step(cc), c, None, length=num_steps)
         first = c.step if start is None else start
         return jax.lax.scan(lambda cc, i: t.step(cc, first + i), c, jnp.arange(num_steps))
 

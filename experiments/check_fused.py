@@ -1,7 +1,7 @@
 """The fused planner kernel, bf16 planning and the action table against the f32 array-op graph:
 agreement and speed.
 
-    python -m experiments.check_fused [--seeds 3] [--samples 4096] [--obs 64]
+    python -m experiments.check_fused [--seeds 3] [--samples 4096] [--obs 256]
 
 For ``--obs`` camera frames rendered along a driven path (not zeros) and initial params with noise
 added (every term non-zero), prints: max |Δ| of the outputs, the fraction of observations whose chosen first action is the
@@ -45,7 +45,7 @@ def _ranks(x):
 CANDIDATES = {  # name: (planner_kernel, planner_dtype, planner_inputs); "xla" is the reference
     "xla": ("xla", "float32", "direct"), "pallas": ("pallas", "float32", "direct"),
     "xla_bf16": ("xla", "bfloat16", "direct"), "pallas_bf16": ("pallas", "bfloat16", "direct"),
-    "xla_table": ("xla", "float32", "table")}
+    "xla_table": ("xla", "float32", "table"), "xla_table_bf16": ("xla", "bfloat16", "table")}
 
 
 def agreement(j: np.ndarray, j_ref: np.ndarray) -> tuple[float, float, float]:
@@ -62,7 +62,8 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--variant", default="collision_nobootstrap")
     p.add_argument("--samples", type=int, default=4096)
-    p.add_argument("--obs", type=int, default=64)
+    p.add_argument("--obs", type=int, default=256,
+                   help="frames compared (the same best sequence of 32 resolves only 3%%)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--candidates", nargs="*", default=list(CANDIDATES),
@@ -87,7 +88,11 @@ def main(argv=None) -> None:
     z = jax.jit(g["xla"].encode)(params, obs)
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, base.horizon, 1),
                               minval=-1, maxval=1)
-    out = {k: np.asarray(jax.jit(g[k].rollout)(params, z, acts)) for k in g}
+    def rollout(graph):  # 32 frames a call: K x H x 4u floats of each at once stay small
+        f = jax.jit(graph.rollout)
+        return np.concatenate([np.asarray(f(params, z[i:i + 32], acts[i:i + 32]))
+                               for i in range(0, a.obs, 32)])
+    out = {k: rollout(g[k]) for k in g}
     j = {k: np.asarray(objective(base, jnp.asarray(o))) for k, o in out.items()}
     print(f"device {jax.devices()[0].device_kind}: K={a.samples} H={base.horizon}, {a.obs} obs "
           f"along a driven path; each candidate against xla (f32 array ops)")

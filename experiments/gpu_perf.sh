@@ -44,7 +44,8 @@ bench() {  # bench TAG TIMEOUT [XLA_FLAGS] -- args...
     | grep -v -i "import warp\|import mujoco_warp" | tee -a "$OUT/bench.txt"
   echo "=== $tag exit ${PIPESTATUS[0]} (124: timed out)" | tee -a "$OUT/bench.txt"
 }
-best_flags() {  # the fastest finite bench row of $OUT/bench.txt as CLI flags (bf16 only if it agreed)
+best_flags() {  # the fastest finite bench row of $OUT/bench.txt as CLI flags (a bf16 row only if
+  # its planner passed the agreement bar in $OUT/check_fused.txt)
   python3 - "$OUT/bench.txt" "$OUT/check_fused.txt" <<'PY'
 import json, re, sys
 rows = [json.loads(l[6:]) for l in open(sys.argv[1]) if l.startswith("json: ")]
@@ -54,9 +55,13 @@ try:
     text = open(sys.argv[2]).read()
 except OSError:
     text = ""
-m = re.search(r"pallas_bf16 .*same best sequence ([\d.]+)%; J rank correlation min ([\d.]+)", text)
-bf16_ok = bool(m) and float(m.group(1)) >= 99.0 and float(m.group(2)) >= 0.999
-rows = [r for r in rows if r.get("planner_dtype", "float32") == "float32" or bf16_ok]
+def agreed(r):  # the check_fused candidate of this row's planner
+    kernel, inputs = r.get("planner_kernel", "xla"), r.get("planner_inputs", "direct")
+    name = kernel + ("_table" if inputs == "table" and kernel != "pallas" else "") + "_bf16"
+    m = re.search(rf"^{name} .*same best sequence ([\d.]+)%; J rank correlation min ([\d.]+)",
+                  text, re.M)
+    return bool(m) and float(m.group(1)) >= 99.0 and float(m.group(2)) >= 0.999
+rows = [r for r in rows if r.get("planner_dtype", "float32") == "float32" or agreed(r)]
 b = min(rows, key=lambda r: r["step_ms"]) if rows else {}
 print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.lstm-kernel={b.get('lstm_kernel', 'xla')} "
@@ -65,11 +70,13 @@ print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
 PY
 }
 untimed_3() {  # the default at 3 seeds, then the options it was not yet timed against: the eval
-  # car on one step in 4 (3 and 16 seeds), the action table, and the bf16 planner kernel with the
-  # array-op LSTM (the fastest planner measured)
+  # car on one step in 4 (3 and 16 seeds), the action table (f32; bf16 U h), and the bf16 planner
+  # kernel with the array-op LSTM (the fastest planner measured)
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   bench ev4 150 "" -- --seeds 3 16 --eval-every 4 --repeats 3 --chunk 50
   bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
+    --planner-dtype bfloat16
   bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
     --planner-dtype bfloat16
 }
@@ -77,7 +84,7 @@ seeds_table() {  # seeds_table VARIANT TAG TIMEOUT [SEEDS]: step-seeds/s against
   bench "$2-seeds" "$3" "" -- --variant "$1" --seeds ${4:-1 8 32 128} --repeats 3 --chunk 50
 }
 if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CLI run in background
-  timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
+  timeout 150 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
   bench xla-3 130 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
   bench lstmk-3 90 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
@@ -96,7 +103,7 @@ fi
 if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the untimed options, the baseline
   # Timed on an H100 at ac0f0de already (experiments/results/README.md): both Pallas kernels,
   # the LSTM kernel alone, bf16 with the LSTM kernel, command-buffer flags.
-  timeout 80 python3 -m experiments.check_fused --seeds 3 --obs 32 --repeats 5 2>&1 \
+  timeout 150 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
   untimed_3
   if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
@@ -172,7 +179,7 @@ if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
     | grep -v -i warp | tee -a "$OUT/bench_packed.txt"
 fi
 if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
-  timeout 60 python3 -m experiments.check_fused --seeds 3 --obs 16 --repeats 5 2>&1 \
+  timeout 90 python3 -m experiments.check_fused --seeds 3 --obs 64 --repeats 5 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
   bench pk-3 80 "" -- --seeds 3 --repeats 2 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
   bench xla-3 75 "" -- --seeds 3 --repeats 2 --chunk 50

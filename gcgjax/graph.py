@@ -322,31 +322,36 @@ class GCGNet(nn.Module):
         """z: f32[B, 2u]; actions: f32[B, K, H, A] -> out f32[B, K, H]."""
         return combine(self.cfg, *self.heads(z, actions))
 
-    def heads(self, z: jax.Array, actions: jax.Array,
-              table: action_table.Table | None = None) -> tuple[jax.Array, jax.Array | None]:
-        """The raw per-step heads (y, v) f32[B, K, H] (v: value models only, else None).
+    def heads(self, z: jax.Array, actions: jax.Array, table: action_table.Table | None = None,
+              dtype: jnp.dtype = jnp.float32) -> tuple[jax.Array, jax.Array | None]:
+        """The raw per-step heads (y, v) [B, K, H] in ``dtype`` (v: value models only, else None).
 
-        table: the planner's ``action_table`` of this network's action branch and W, or None
-        (the branch and W run here)."""
+        z: f32[B, 2u] (the LSTM's initial state: kept f32, also in bf16 planning); actions:
+        f32[B, K, H, A]. table: the planner's ``action_table`` of this network's action branch and
+        W, or None (the branch and W run here). dtype: of the big K x H intermediates (the action
+        branch, W x without the table, the hidden states): bf16 for bf16 planning."""
         b, k, horizon, _ = actions.shape
         u = self.cfg.model.lstm_units
         c0 = jnp.broadcast_to(z[:, None, :u], (b, k, u))
         h0 = jnp.broadcast_to(z[:, None, u:], (b, k, u))
         acts = jnp.moveaxis(actions, 2, 0)                   # [H, B, K, A] time-major
+        if table is None:
+            acts = acts.astype(dtype)
         if table is None and self.cfg.model.lstm_inputs == "precompute":  # one GEMM each
             wx = self.lstm.project(self.action_fc(acts))     # [H, B, K, 4u]
             hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
         else:
             # W x step by step: from the table (each lookup then fuses into its step's gate
-            # arithmetic, so W x never goes to memory whole), or the branch and W per step.
-            wx_at = ((lambda a: action_table.apply(table, a).astype(a.dtype)) if table is not None
+            # arithmetic, so W x never goes to memory whole and stays f32 at no memory cost, also
+            # in bf16 planning: looked up at the f32 actions), or the branch and W per step.
+            wx_at = ((lambda a: action_table.apply(table, a)) if table is not None
                      else (lambda a: self.lstm.project(self.action_fc(a))))
             c, h, hs = c0, h0, []
             for t in range(horizon):                         # static unroll: H small and fixed
                 c, h = self.lstm(c, h, wx_at(acts[t]))
                 hs.append(h)
             hs = jnp.stack(hs)                               # [H, B, K, u]
-        hs = hs.astype(actions.dtype)                        # bf16 planning: stored in bf16
+        hs = hs.astype(dtype)                                # bf16 planning: stored in bf16
         y = jnp.moveaxis(self.head(hs)[..., 0], 0, -1)       # [B, K, H]
         v = None
         if self.cfg.output == "value":
@@ -444,8 +449,21 @@ class Graph:
             if not bf16:
                 return combine(self.cfg, *self.net.apply(params, z, actions, table,
                                                          method=GCGNet.heads))
+            if table is not None:
+                # Only U h in bf16 (the rollout's one big product per step; f32 accumulation): W x
+                # (the table's, exact), z, the hidden states, the heads and every vector stay f32.
+                # Each of those in bf16 costs agreement with f32 (experiments/results/README.md,
+                # "bf16 planning on 256 frames"); none but the hidden states (~34 MB a plan) goes
+                # to memory K x H wide.
+                q = params["params"]
+                lstm = dict(q["lstm"], U=q["lstm"]["U"].astype(jnp.bfloat16))
+                y, v = self.net.apply({**params, "params": dict(q, lstm=lstm)}, z, actions, table,
+                                      method=GCGNet.heads)
+                return combine(self.cfg, y, v)
+            # The direct path's bf16: every weight, z and the big intermediates (action branch,
+            # W x, hidden states) in bf16, for half their memory traffic (fails the agreement bar).
             low = lambda x: x.astype(jnp.bfloat16) if jnp.issubdtype(x.dtype, jnp.floating) else x
-            y, v = self.net.apply(jax.tree.map(low, params), low(z), low(actions), table,
+            y, v = self.net.apply(jax.tree.map(low, params), low(z), actions, None, jnp.bfloat16,
                                   method=GCGNet.heads)
             f32 = lambda x: None if x is None else x.astype(jnp.float32)
             return combine(self.cfg, f32(y), f32(v))  # D5's cumulative sum in f32

@@ -114,17 +114,24 @@ def test_planner_picks_the_same_sequence_with_the_table(kind):
     assert_same_plans(fast, plain, "sequence")
 
 
-def test_bf16_planning_with_the_table_stays_close_to_f32():
+def test_bf16_planning_with_the_table_stays_closer_to_f32_than_direct_bf16():
+    """With the table, bf16 planning rounds only U h's operands (W x, z, hidden states and heads
+    stay f32): it is off f32 by bf16's amount, yet well less than the direct path's bf16, which
+    rounds everything."""
     f32 = _cfg("collision_nobootstrap", "direct")
     low = _cfg("collision_nobootstrap", "table", dtype="bfloat16")
+    everything = _cfg("collision_nobootstrap", "direct", dtype="bfloat16")
     params = perturbed_params(f32)
     z = jax.random.normal(jax.random.key(3), (2, 2 * f32.model.lstm_units))
     acts = jax.random.uniform(jax.random.key(4), (2, 32, f32.horizon, 1), minval=-1, maxval=1)
-    want = np.asarray(jax.jit(Graph(f32).rollout)(params, z, acts))
-    got = jax.jit(Graph(low).rollout)(params, z, acts)
+    run = lambda cfg: jax.jit(Graph(cfg).rollout)(params, z, acts)
+    want = np.asarray(run(f32))
+    got = run(low)
     assert got.dtype == jnp.float32
-    err = np.abs(np.asarray(got) - want).max() / np.abs(want).max()
-    assert 1e-5 < err < 0.05  # rounds by bf16's amount, not more
+    scale = np.abs(want).max()
+    err = np.abs(np.asarray(got) - want).max() / scale
+    err_all = np.abs(np.asarray(run(everything)) - want).max() / scale
+    assert 1e-5 < err < 0.5 * err_all < 0.05
 
 
 def test_other_action_branches_use_the_direct_path():

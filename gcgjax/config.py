@@ -62,7 +62,8 @@ class ModelConfig:
     kernel's rounding differs (its products are TF32 on GPU unless precision is "highest").
     Default xla: in f32 the kernel plans slower than the array ops (H100, 32-sequence blocks:
     2.38 vs 1.68 ms for 6 plans; experiments/results/README.md); with planner_dtype bfloat16 it is
-    the fastest planner measured (1.30 ms) and agrees with f32 (100% same best sequence)."""
+    the fastest planner measured (1.30 ms) but misses the agreement bar: 100% same best sequence
+    on 32 frames (H100), 96.1% on 256 (CPU, interpreted)."""
     lstm_kernel: Literal["auto", "pallas", "xla"] = "xla"
     """How the update runs the MI-LSTM unroll's two sequential loops (forward; the backward's):
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),
@@ -73,8 +74,9 @@ class ModelConfig:
     intermediates (action branch, W x, hidden states) in bf16, products accumulated in f32, the
     LSTM's gate arithmetic and state in f32 (array ops: half the memory traffic; the fused kernel:
     bf16 tensor-core products, everything else on chip in f32), outputs back in f32;
-    "float32" = as the updates. Training is always f32. A speed knob whose agreement with f32 is
-    measured (``experiments/check_fused.py``: same first action, J's rank correlation)."""
+    "float32" = as the updates. With planner_inputs "table" only U h is bf16 (below). Training is
+    always f32. A speed knob whose agreement with f32 is measured (``experiments/check_fused.py``:
+    same first action, J's rank correlation; on 256 frames only the table's bf16 passes)."""
     planner_inputs: Literal["direct", "table"] = "direct"
     """How the planner's rollout computes the LSTM inputs W x(a) of its K x H actions: "direct" =
     the action branch and W as GEMMs over all of them (as the updates); "table" = for a scalar
@@ -86,8 +88,10 @@ class ModelConfig:
     no [H, B, K, 128] or [H, B, K, 4u] intermediate (looked up step by step, so each step's
     lookup fuses into its gate arithmetic). Array ops only (the fused kernel computes its own
     inputs); other action branches (action_dim > 1, too many kinks) use "direct". With bf16
-    planning the table is built in f32 and each step's W x rounded to bf16. Training and anything
-    that needs gradients always use the direct path. Not timed on a GPU yet."""
+    planning only U h's operands are rounded to bf16 (f32 accumulation); W x, the initial state,
+    hidden states and heads stay f32 (CPU, 256 frames: 99.2% same best sequence, rank correlation
+    >= 0.99995; bf16 everywhere: 84%). Training and anything that needs gradients always use the
+    direct path. Not timed on a GPU yet."""
     matmul_precision: Literal["default", "high", "highest"] = "high"
     """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
     no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores

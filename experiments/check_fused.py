@@ -5,7 +5,8 @@ agreement and speed.
 
 For ``--obs`` camera frames rendered along a driven path (not zeros) and initial params with noise
 added (every term non-zero), prints: max |Δ| of the outputs, the fraction of observations whose chosen first action is the
-same with both paths (same key), the Spearman rank correlation of J over the K sequences, and ms
+same with both paths (same key), the Spearman rank correlation of J over the K sequences, how
+much of the reference's J a different choice gives up (in standard deviations of J), and ms
 per planning call (both cars of every seed, median of repeated jitted calls). A check, not a test.
 """
 from __future__ import annotations
@@ -48,14 +49,18 @@ CANDIDATES = {  # name: (planner_kernel, planner_dtype, planner_inputs); "xla" i
     "xla_table": ("xla", "float32", "table"), "xla_table_bf16": ("xla", "bfloat16", "table")}
 
 
-def agreement(j: np.ndarray, j_ref: np.ndarray) -> tuple[float, float, float]:
+def agreement(j: np.ndarray, j_ref: np.ndarray) -> tuple[float, float, float, float]:
     """(fraction with the same best sequence, min and mean Spearman rank correlation of J over
-    the K sequences) between two J arrays f32[obs, K]."""
-    same = float(np.mean(np.argmax(j, -1) == np.argmax(j_ref, -1)))
+    the K sequences, the most reference J lost by the candidate's choice in units of the
+    reference J's spread over the K sequences) between two J arrays f32[obs, K]."""
+    pick, best = np.argmax(j, -1), np.argmax(j_ref, -1)
+    same = float(np.mean(pick == best))
+    rows = np.arange(len(j_ref))
+    lost = (j_ref[rows, best] - j_ref[rows, pick]) / np.maximum(j_ref.std(-1), 1e-30)
     r, q = _ranks(j), _ranks(j_ref)
     r, q = r - r.mean(-1, keepdims=True), q - q.mean(-1, keepdims=True)
     rho = (r * q).sum(-1) / np.sqrt((r ** 2).sum(-1) * (q ** 2).sum(-1))
-    return same, float(rho.min()), float(rho.mean())
+    return same, float(rho.min()), float(rho.mean()), float(lost.max())
 
 
 def main(argv=None) -> None:
@@ -97,12 +102,12 @@ def main(argv=None) -> None:
     print(f"device {jax.devices()[0].device_kind}: K={a.samples} H={base.horizon}, {a.obs} obs "
           f"along a driven path; each candidate against xla (f32 array ops)")
     for k in names[1:]:
-        same, rmin, rmean = agreement(j[k], j["xla"])
+        same, rmin, rmean, lost = agreement(j[k], j["xla"])
         print(f"{k:<12} uses kernel {g[k].uses_kernel(a.samples)!s:<5} table "
               f"{g[k].uses_table()!s:<5} max |out - out_xla| = "
               f"{np.abs(out[k] - out['xla']).max():.3e} (max |out| {np.abs(out['xla']).max():.3f});"
               f" same best sequence {100 * same:.1f}%; J rank correlation min {rmin:.6f} mean "
-              f"{rmean:.6f}", flush=True)
+              f"{rmean:.6f}; J lost by its choice at most {lost:.2e} of J's spread", flush=True)
 
     ps = jax.tree.map(lambda x: jnp.broadcast_to(x, (a.seeds,) + x.shape), params)
     o2 = jnp.broadcast_to(obs[:2], (a.seeds,) + obs[:2].shape)

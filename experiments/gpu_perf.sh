@@ -11,6 +11,9 @@
 #                                                         # in 4, the action table, the bf16
 #                                                         # planner kernel, seeds 1..128 (ours,
 #                                                         # dql), the packed grid
+#   bash experiments/gpu_perf.sh tbl                      # a few minutes: the action table (f32,
+#                                                         # bf16 U h) against the default, and
+#                                                         # its agreement on this card
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
@@ -177,6 +180,15 @@ if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
   seeds_table dql dql 250 "${2:-}"
   timeout 300 python3 -m experiments.bench_packed --seeds 3 --chunk 100 --repeats 3 --tag packed-dg 2>&1 \
     | grep -v -i warp | tee -a "$OUT/bench_packed.txt"
+fi
+if [ "$phase" = tbl ]; then  # the table's rows at 3 seeds, then its agreement against TF32 here
+  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
+    --planner-dtype bfloat16
+  timeout 120 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 \
+    --candidates xla_table xla_table_bf16 2>&1 \
+    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
 fi
 if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
   timeout 90 python3 -m experiments.check_fused --seeds 3 --obs 64 --repeats 5 2>&1 \

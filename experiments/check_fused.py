@@ -19,6 +19,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import core as jex_core
 
 import envs
 from gcgjax import fused, planner, variants
@@ -43,8 +44,48 @@ def _ranks(x):
     return np.argsort(np.argsort(x, axis=-1), axis=-1).astype(np.float64)
 
 
+def tf32(x: jax.Array) -> jax.Array:
+    """f32 x rounded (to nearest even) to TF32's 10 mantissa bits; other dtypes unchanged."""
+    if x.dtype != jnp.float32:
+        return x
+    b = jax.lax.bitcast_convert_type(x, jnp.uint32)
+    b = (b + jnp.uint32(0xFFF) + ((b >> 13) & 1)) & jnp.uint32(0xFFFFE000)
+    return jax.lax.bitcast_convert_type(b, jnp.float32)
+
+
+def _eval_with_tf32_dots(jaxpr, consts, *args):
+    """Evaluate a jaxpr with every dot_general's operands rounded by ``tf32``, inside nested jit
+    and custom_jvp/vjp calls too (their forward)."""
+    env = dict(zip(jaxpr.constvars, consts)) | dict(zip(jaxpr.invars, args))
+    read = lambda v: v.val if isinstance(v, jex_core.Literal) else env[v]
+    for e in jaxpr.eqns:
+        ins = [read(v) for v in e.invars]
+        inner = e.params.get("jaxpr", e.params.get("call_jaxpr"))
+        if e.primitive.name == "dot_general":
+            ins = [tf32(x) for x in ins]
+        if inner is not None and hasattr(inner, "consts"):
+            outs = _eval_with_tf32_dots(inner.jaxpr, inner.consts, *ins)
+        else:
+            outs = e.primitive.bind(*ins, **e.params)
+            outs = outs if e.primitive.multiple_results else [outs]
+        env.update(zip(e.outvars, outs))
+    return [read(v) for v in jaxpr.outvars]
+
+
+def with_tf32_dots(fn):
+    """fn (one array out) with its products' operands in TF32, accumulation f32: what a GPU's
+    tensor cores compute at matmul precision "high" (the f32 default), emulated on any backend."""
+    def rounded(*args):
+        closed = jax.make_jaxpr(fn)(*args)
+        return _eval_with_tf32_dots(closed.jaxpr, closed.consts, *jax.tree.leaves(args))[0]
+    return rounded
+
+
 CANDIDATES = {  # name: (planner_kernel, planner_dtype, planner_inputs); "xla" is the reference
-    "xla": ("xla", "float32", "direct"), "pallas": ("pallas", "float32", "direct"),
+    # "xla_tf32": xla with its products' operands rounded to TF32 (``with_tf32_dots``): on a CPU,
+    # how far the GPU's own f32 default is from true f32 (on a GPU, the same as xla)
+    "xla": ("xla", "float32", "direct"), "xla_tf32": ("xla", "float32", "direct"),
+    "pallas": ("pallas", "float32", "direct"),
     "xla_bf16": ("xla", "bfloat16", "direct"), "pallas_bf16": ("pallas", "bfloat16", "direct"),
     "xla_table": ("xla", "float32", "table"), "xla_table_bf16": ("xla", "bfloat16", "table")}
 
@@ -93,11 +134,11 @@ def main(argv=None) -> None:
     z = jax.jit(g["xla"].encode)(params, obs)
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, base.horizon, 1),
                               minval=-1, maxval=1)
-    def rollout(graph):  # 32 frames a call: K x H x 4u floats of each at once stay small
-        f = jax.jit(graph.rollout)
+    def rollout(name):  # 32 frames a call: K x H x 4u floats of each at once stay small
+        f = jax.jit(with_tf32_dots(g[name].rollout) if name == "xla_tf32" else g[name].rollout)
         return np.concatenate([np.asarray(f(params, z[i:i + 32], acts[i:i + 32]))
                                for i in range(0, a.obs, 32)])
-    out = {k: rollout(g[k]) for k in g}
+    out = {k: rollout(k) for k in g}
     j = {k: np.asarray(objective(base, jnp.asarray(o))) for k, o in out.items()}
     print(f"device {jax.devices()[0].device_kind}: K={a.samples} H={base.horizon}, {a.obs} obs "
           f"along a driven path; each candidate against xla (f32 array ops)")
@@ -124,6 +165,8 @@ def main(argv=None) -> None:
         return 1e3 * statistics.median(ts)
 
     for k, cfg in cfgs.items():
+        if k == "xla_tf32":  # an emulation, not a planner to time
+            continue
         print(f"plan ({k}, {a.seeds} seeds x 2 cars, one jitted call): "
               f"{timed(cfg, g[k]):.3f} ms", flush=True)
     for s_ in a.settings:

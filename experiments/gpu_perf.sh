@@ -183,9 +183,9 @@ if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
 fi
 if [ "$phase" = tbl ]; then  # the table's rows at 3 seeds, then its agreement against TF32 here
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
   bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
     --planner-dtype bfloat16
+  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
   timeout 120 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 \
     --candidates xla_table xla_table_bf16 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"

@@ -76,7 +76,7 @@ class ModelConfig:
     bf16 tensor-core products, everything else on chip in f32), outputs back in f32;
     "float32" = as the updates. With planner_inputs "table" only U h is bf16 (below). Training is
     always f32. A speed knob whose agreement with f32 is measured (``experiments/check_fused.py``:
-    same first action, J's rank correlation; on 256 frames only the table's bf16 reaches the bar)."""
+    same first action, J's rank correlation; only the table's bf16 comes near the bar)."""
     planner_inputs: Literal["direct", "table"] = "direct"
     """How the planner's rollout computes the LSTM inputs W x(a) of its K x H actions: "direct" =
     the action branch and W as GEMMs over all of them (as the updates); "table" = for a scalar
@@ -90,8 +90,9 @@ class ModelConfig:
     inputs); other action branches (action_dim > 1, too many kinks) use "direct". With bf16
     planning only U h's operands are rounded to bf16 (f32 accumulation); W x, the initial state,
     hidden states and heads stay f32 (CPU: 99.2% same best sequence on 256 frames, 98.7% on 1024,
-    rank correlation >= 0.99994; bf16 everywhere: 84%). Training and anything that needs gradients always use the
-    direct path. Not timed on a GPU yet."""
+    rank correlation >= 0.99994; TF32, the GPU's f32 default, 99.0% on the same 1024; bf16
+    everywhere: 84%). Training and anything that needs gradients always use the direct path. Not
+    timed on a GPU yet."""
     matmul_precision: Literal["default", "high", "highest"] = "high"
     """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
     no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores

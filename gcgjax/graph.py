@@ -326,10 +326,10 @@ class GCGNet(nn.Module):
               dtype: jnp.dtype = jnp.float32) -> tuple[jax.Array, jax.Array | None]:
         """The raw per-step heads (y, v) [B, K, H] in ``dtype`` (v: value models only, else None).
 
-        z: f32[B, 2u] (the LSTM's initial state: kept f32, also in bf16 planning); actions:
-        f32[B, K, H, A]. table: the planner's ``action_table`` of this network's action branch and
-        W, or None (the branch and W run here). dtype: of the big K x H intermediates (the action
-        branch, W x without the table, the hidden states): bf16 for bf16 planning."""
+        z: [B, 2u], the LSTM's initial state; actions: f32[B, K, H, A]. table: the planner's
+        ``action_table`` of this network's action branch and W, or None (the branch and W run
+        here). dtype: of the big K x H intermediates (the action branch, W x without the table,
+        the hidden states): bf16 for the direct path's bf16 planning."""
         b, k, horizon, _ = actions.shape
         u = self.cfg.model.lstm_units
         c0 = jnp.broadcast_to(z[:, None, :u], (b, k, u))

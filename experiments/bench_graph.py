@@ -6,9 +6,9 @@
 Prints a table: per seed count, the planning call (B observations per seed, K sequences, H
 steps) and the update step (batch, H) as (a) one jitted call per call, dispatch included, and
 (b) the per-call time of `--scan` calls fused in one lax.scan (what the training loop sees);
-XLA's FLOP count per call (cost analysis), achieved TFLOP/s and its fraction of the peak of the
-pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32 494, bf16 989 TFLOP/s; n/a
-elsewhere unless --peak-tflops). A benchmark, not a test.
+XLA's FLOP count and bytes accessed per call (cost analysis), achieved TFLOP/s and its fraction
+of the peak of the pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32 494, bf16
+989 TFLOP/s; n/a elsewhere unless --peak-tflops). A benchmark, not a test.
 """
 from __future__ import annotations
 
@@ -28,17 +28,19 @@ from gcgjax.graph import Graph, num_params
 H100_PEAK_TFLOPS = {"highest": ("fp32", 67.0), "high": ("TF32", 494.0), "default": ("TF32", 494.0)}
 
 
-def compiled_and_flops(fn, *args):
-    """(compiled fn, XLA's FLOP count of one call) — compiled once, timed as is."""
+def compiled_and_cost(fn, *args):
+    """(compiled fn, XLA's FLOP count of one call, its bytes accessed) — compiled once, timed as
+    is. Bytes accessed is XLA's per-op sum (an upper bound on memory traffic)."""
     compiled = jax.jit(fn).lower(*args).compile()
     try:
         ca = compiled.cost_analysis()
         if isinstance(ca, (list, tuple)):
             ca = ca[0]
         flops = float(ca.get("flops", float("nan")))
+        nbytes = float(ca.get("bytes accessed", float("nan")))
     except Exception:  # noqa: BLE001 - cost analysis is best effort
-        flops = float("nan")
-    return compiled, flops
+        flops = nbytes = float("nan")
+    return compiled, flops, nbytes
 
 
 def time_calls(fn, args, iters: int) -> float:
@@ -65,6 +67,8 @@ def main() -> None:
     ap.add_argument("--precision", default=None, choices=[None, "default", "high", "highest"])
     ap.add_argument("--conv-impl", default=None, choices=[None, "einsum", "lax"])
     ap.add_argument("--lstm-inputs", default=None, choices=[None, "precompute", "per_step"])
+    ap.add_argument("--planner-inputs", default=None, choices=[None, "direct", "table"])
+    ap.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])
     ap.add_argument("--iters", type=int, default=20, help="timed calls per measurement")
     ap.add_argument("--scan", type=int, default=10, help="calls fused in one lax.scan (0: skip)")
     ap.add_argument("--peak-tflops", type=float, default=None, help="override the peak")
@@ -72,7 +76,9 @@ def main() -> None:
 
     ov = {"horizon": a.horizon, "planner.num_samples": a.samples, "train.batch_size": a.batch}
     for k, v in (("model.matmul_precision", a.precision), ("model.conv_impl", a.conv_impl),
-                 ("model.lstm_inputs", a.lstm_inputs), ("planner.kind", a.planner)):
+                 ("model.lstm_inputs", a.lstm_inputs), ("planner.kind", a.planner),
+                 ("model.planner_inputs", a.planner_inputs),
+                 ("model.planner_dtype", a.planner_dtype)):
         if v is not None:
             ov[k] = v
     cfg = parse_args([f"--{k.replace('_', '-')}={v}" for k, v in ov.items()],
@@ -90,14 +96,15 @@ def main() -> None:
           f"variant {a.variant} | planner {cfg.planner.kind} K={a.samples} H={a.horizon} "
           f"obs/seed={a.obs} | batch {a.batch}")
     print(f"matmul precision (pinned in cfg.model): {m.matmul_precision} | conv {m.conv_impl} | "
-          f"lstm inputs {m.lstm_inputs} | peak compared to: {peak_name}"
+          f"lstm inputs {m.lstm_inputs} | planner inputs {m.planner_inputs} {m.planner_dtype} | "
+          f"peak compared to: {peak_name}"
           + (f" {peak:.0f} TFLOP/s" if peak else ""))
 
     key = jax.random.key(0)
     one = learner.init(cfg, key)
     print(f"params: {num_params(one.params):,}")
     hdr = (f"{'seeds':>5} | {'call':>6} | {'ms/call':>8} | {'ms in scan':>10} | "
-           f"{'GFLOP/call':>10} | {'TFLOP/s':>8} | {'% peak':>6}")
+           f"{'GFLOP/call':>10} | {'GB/call':>8} | {'TFLOP/s':>8} | {'% peak':>6}")
     print(hdr)
     print("-" * len(hdr))
     h, w, f = m.obs_shape
@@ -141,7 +148,7 @@ def main() -> None:
         for name, call, scan, args in (
                 ("plan", plan_call, plan_scan, (states.params, obs, keys)),
                 ("update", update_call, update_scan, (states, batch, keys))):
-            compiled, flops = compiled_and_flops(call, *args)
+            compiled, flops, nbytes = compiled_and_cost(call, *args)
             t_call = time_calls(compiled, args, a.iters)
             t_scan = (time_calls(jax.jit(scan), args, max(a.iters // a.scan, 3)) / a.scan
                       if a.scan else float("nan"))
@@ -149,7 +156,7 @@ def main() -> None:
             tflops = flops / best / 1e12
             pk = f"{100 * tflops / peak:6.2f}" if peak else f"{'n/a':>6}"
             print(f"{s:>5} | {name:>6} | {1e3 * t_call:8.3f} | {1e3 * t_scan:10.3f} | "
-                  f"{flops / 1e9:10.2f} | {tflops:8.2f} | {pk}")
+                  f"{flops / 1e9:10.2f} | {nbytes / 1e9:8.2f} | {tflops:8.2f} | {pk}")
     print("goal on one H100: plan <= 0.5 ms and update <= 0.5 ms for one seed, near-flat to 8.")
 
 

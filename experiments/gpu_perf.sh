@@ -72,14 +72,22 @@ print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.planner-inputs={b.get('planner_inputs', 'direct')}")
 PY
 }
+check() {  # check TIMEOUT OBS [args...]: planner agreement (and plan times) into check_fused.txt
+  local to=$1 obs=$2; shift 2
+  timeout "$to" python3 -m experiments.check_fused --seeds 3 --obs "$obs" --repeats 5 "$@" 2>&1 \
+    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
+}
+table_rows() {  # the action table at 3 seeds: bf16 U h first (a call cut short keeps it), f32
+  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
+    --planner-dtype bfloat16
+  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+}
 untimed_3() {  # the default at 3 seeds, then the options it was not yet timed against: the eval
   # car on one step in 4 (3 and 16 seeds), the action table (f32; bf16 U h), and the bf16 planner
   # kernel with the array-op LSTM (the fastest planner measured)
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   bench ev4 150 "" -- --seeds 3 16 --eval-every 4 --repeats 3 --chunk 50
-  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
-  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
-    --planner-dtype bfloat16
+  table_rows
   bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
     --planner-dtype bfloat16
 }
@@ -87,8 +95,7 @@ seeds_table() {  # seeds_table VARIANT TAG TIMEOUT [SEEDS]: step-seeds/s against
   bench "$2-seeds" "$3" "" -- --variant "$1" --seeds ${4:-1 8 32 128} --repeats 3 --chunk 50
 }
 if [ "$phase" = go ]; then  # call 1 of 2: the step's options timed, then the CLI run in background
-  timeout 150 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 2>&1 \
-    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
+  check 150 256
   bench xla-3 130 "" -- --seeds 3 --updates 4 0 --repeats 3 --chunk 50
   bench lstmk-3 90 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
   bench pk-3 90 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
@@ -106,8 +113,7 @@ fi
 if [ "$phase" = one ] || [ "$phase" = one1 ]; then  # agreement, the untimed options, the baseline
   # Timed on an H100 at ac0f0de already (experiments/results/README.md): both Pallas kernels,
   # the LSTM kernel alone, bf16 with the LSTM kernel, command-buffer flags.
-  timeout 150 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 2>&1 \
-    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
+  check 150 256
   untimed_3
   if [ -d .base ]; then (cd .base && bench base-3 60 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   mkdir -p runs; cp "$OUT"/check_fused.txt "$OUT"/bench.txt runs/
@@ -183,16 +189,11 @@ if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
 fi
 if [ "$phase" = tbl ]; then  # the table's rows at 3 seeds, then its agreement against TF32 here
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
-    --planner-dtype bfloat16
-  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
-  timeout 120 python3 -m experiments.check_fused --seeds 3 --obs 256 --repeats 5 \
-    --candidates xla_table xla_table_bf16 2>&1 \
-    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
+  table_rows
+  check 120 256 --candidates xla_table xla_table_bf16
 fi
 if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
-  timeout 90 python3 -m experiments.check_fused --seeds 3 --obs 64 --repeats 5 2>&1 \
-    | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
+  check 90 64
   bench pk-3 80 "" -- --seeds 3 --repeats 2 --chunk 50 --planner-kernel pallas --lstm-kernel pallas
   bench xla-3 75 "" -- --seeds 3 --repeats 2 --chunk 50
 fi

@@ -4,10 +4,15 @@ by the part of Alg. 1 each kernel belongs to (plan / env / replay / learn / othe
     python -m experiments.profile_step --seeds 3 --out prof.txt        # on a GPU
     python -m experiments.profile_step --preset tiny --seeds 1 --chunk 5  # on CPU, a smoke run
     python -m experiments.profile_step --static --seeds 3   # no run: instructions per part
+    python -m experiments.profile_step --static --target h100 --seeds 3   # no GPU needed
 
 ``--static`` compiles only and counts the program's top-level instructions (kernels, outside
-fusions) by part: on a GPU backend about the kernels launched per env step (the chunk's loop body
-is one step), on CPU a proxy for how the step splits into launches.
+fusions) by part, per env step (those inside the chunk's loop, whose body is one step) and per
+chunk (the rest). On a GPU backend, or compiled for one with ``--target`` (``gpu_targets``: XLA's
+deviceless compile, on any machine with the CUDA plugin), that is the kernels a step launches;
+on CPU a proxy for how the step splits into launches. (An H100's trace at ac0f0de had 931
+kernels a step: learn 749, plan 76, env 35, replay 7; ``--static --target h100`` at that commit
+counts 932 per step: learn 772, plan 80, env 36, replay 7.)
 
 Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
@@ -31,8 +36,9 @@ import time
 
 import jax
 
+from experiments import gpu_targets
 from experiments.bench_step import add_model_flags, build, sized, with_model_flags
-from gcgjax import presets, variants
+from gcgjax import graph, presets, variants
 from gcgjax.loop import Trainer, seed_keys
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
@@ -56,18 +62,24 @@ _NO_KERNEL = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast", 
 _TOP = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=.*?\s([a-z][\w\-]*)\(")
 
 
-def static_counts(hlo_text: str) -> collections.Counter:
+def static_counts(hlo_text: str, where: str = "all") -> collections.Counter:
     """Instructions that run as their own kernel (fusions, dots, copies, custom calls ...), by
     part of Alg. 1. Skipped: tuples, parameters and the like, and the insides of computations
-    that run inside another instruction (fusions' ``calls=``, reducers' ``to_apply=``)."""
+    that run inside another instruction (fusions' ``calls=``, reducers' ``to_apply=``).
+
+    ``where``: "all", "loop" (outside the entry computation: a chunk's loop body and what it
+    calls, i.e. once per step; a loop nested in the step counts once, not per trip) or "entry"
+    (once per call)."""
     inner = set(re.findall(r"(?:calls|to_apply)=%?([\w.\-]+)", hlo_text))
     for group in re.findall(r"calls=\{([^}]*)\}", hlo_text):
         inner.update(n.strip().lstrip("%") for n in group.split(","))
     out, skip = collections.Counter(), False
     for line in hlo_text.splitlines():
         if line and not line[0].isspace():  # a computation's header: "[ENTRY] %name (...) -> ..."
+            entry = line.startswith("ENTRY")
             words = line.replace("ENTRY", "").split()
-            skip = bool(words) and words[0].lstrip("%") in inner
+            skip = (bool(words) and words[0].lstrip("%") in inner
+                    or where == "loop" and entry or where == "entry" and not entry)
             continue
         m = _TOP.match(line)
         if skip or not m or m.group(1) in _NO_KERNEL:
@@ -138,6 +150,41 @@ def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
     return "\n".join(lines)
 
 
+def static_report(cfg, a) -> str:
+    """Compile one chunk (for ``a.target`` if set) and count its kernels by part (``--static``)."""
+    if a.target:
+        if any(graph.kernel_on(k) or k == "auto"
+               for k in (cfg.model.planner_kernel, cfg.model.lstm_kernel)):
+            raise SystemExit("--target compiles array ops only: Pallas picks its backend from "
+                             "the machine's own device")
+        try:
+            dev = gpu_targets.device(a.target)
+        except gpu_targets.NoPlugin as e:
+            raise SystemExit(str(e))
+        where = f"{dev.device_kind} (deviceless compile)"
+    else:
+        dev = jax.devices()[0]
+        where = dev.device_kind
+    tr = Trainer(cfg)
+    carry = jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds)))
+    if a.target:
+        carry = gpu_targets.placed(carry, dev)
+    text = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile().as_text()
+    if a.dump:
+        with open(a.dump, "w") as f:
+            f.write(text)
+    step, chunk = static_counts(text, "loop"), static_counts(text, "entry")
+    show = lambda n: ", ".join(f"{p} {c}" for p, c in n.most_common()) + f"; total {sum(n.values())}"
+    out = (f"device: {where}, jax {jax.__version__}, {a.variant}, preset {a.preset}, seeds "
+           f"{a.seeds}, planner_inputs {cfg.model.planner_inputs}, planner_dtype "
+           f"{cfg.model.planner_dtype}\nkernels per env step (the chunk loop's body): "
+           f"{show(step)}\nkernels per chunk call, outside the loop: {show(chunk)}")
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(out + "\n")
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -150,10 +197,16 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default=None, help="also write the summary to this file")
     ap.add_argument("--static", action="store_true",
                     help="compile only: count the step's top-level instructions by part")
+    ap.add_argument("--target", choices=sorted(gpu_targets.CARDS), default=None,
+                    help="with --static: compile for this GPU without one (needs the CUDA "
+                         "plugin, the 'aot' extra)")
     ap.add_argument("--keep-command-buffers", action="store_true",
                     help="profile with XLA's command buffers (CUDA graphs) as configured; by "
                          "default they are turned off, since a trace sees a graph as one event")
+    ap.add_argument("--dump", default=None, help="with --static: write the compiled HLO here")
     a = ap.parse_args(argv)
+    if a.target and not a.static:
+        ap.error("--target needs --static (nothing runs on a target without its device)")
     if not (a.keep_command_buffers or a.static):
         # jax 0.11 on GPU runs most of the step as a few CUDA graphs, which a trace shows as
         # single "command_buffer" events with no scope: the per-part split needs them off.
@@ -164,18 +217,7 @@ def main(argv=None) -> None:
     cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
                 a.chunk)
     if a.static:
-        tr = Trainer(cfg)
-        carry = jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds)))
-        hlo = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile()
-        n = static_counts(hlo.as_text())
-        text = (f"device: {jax.devices()[0].device_kind}, {a.variant}, preset {a.preset}, seeds "
-                f"{a.seeds}, planner_inputs {cfg.model.planner_inputs}: top-level instructions of the compiled chunk (loop body = one step) "
-                f"by part: " + ", ".join(f"{p} {c}" for p, c in n.most_common())
-                + f"; total {sum(n.values())}")
-        print(text, flush=True)
-        if a.out:
-            with open(a.out, "w") as f:
-                f.write(text + "\n")
+        print(static_report(cfg, a), flush=True)
         return
     compiled, carry, _ = build(cfg, a.seeds, a.chunk)
     carry, logs = compiled(carry)

@@ -58,18 +58,35 @@ def _leaf_layout(params) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(ids), np.concatenate(mask)
 
 
-def clip_per_segment(max_norm: float, segment_ids: np.ndarray) -> optax.GradientTransformation:
+def clip_per_segment(max_norm: float, segment_ids: np.ndarray,
+                     block: int = 1024) -> optax.GradientTransformation:
     """Clip each segment (parameter tensor) of a flat update to norm <= max_norm on its own,
-    as TF's per-variable ``clip_by_norm``: g * max_norm / max(||g||, max_norm)."""
-    # Segments are contiguous and static (ravel order): each norm is a reduction over a static
-    # slice and the scale a concatenation of broadcasts, fused by XLA. Not a segment_sum: on a GPU
-    # that is a scatter-add of every element into ~20 addresses (atomics), in each update.
+    as TF's per-variable ``clip_by_norm``: g * max_norm / max(||g||, max_norm).
+
+    The squared norms take two kernels whatever the number of segments: the flat vector is read
+    as rows of ``block`` elements, each row inside one segment (a segment's last row is padded),
+    summed per row in one reduction, then per segment by a small static 0/1 matrix. (A sum per
+    segment is one reduction kernel each, ~20 per update; a ``segment_sum`` a scatter-add of every
+    element into ~20 addresses.)
+    """
+    segment_ids = np.asarray(segment_ids)
+    n = len(segment_ids)
     starts = np.flatnonzero(np.r_[True, segment_ids[1:] != segment_ids[:-1]])
-    bounds = list(zip(starts.tolist(), np.r_[starts[1:], len(segment_ids)].tolist()))
+    bounds = list(zip(starts.tolist(), np.r_[starts[1:], n].tolist()))
+    rows = [(r, min(r + block, b), s) for s, (a, b) in enumerate(bounds)
+            for r in range(a, b, block)]
+    row_start = np.array([r for r, _, _ in rows], np.int32)
+    row_len = np.array([e - r for r, e, _ in rows], np.int32)
+    row_of = np.zeros((len(rows), len(bounds)), np.float32)
+    row_of[np.arange(len(rows)), [s for _, _, s in rows]] = 1.0
+    lane = np.arange(block, dtype=np.int32)
+    pos = np.minimum(row_start[:, None] + lane[None, :], n - 1)   # [R, block], in range
+    valid = lane[None, :] < row_len[:, None]
 
     def clip(updates, params=None):
         del params
-        norms = jnp.sqrt(jnp.stack([jnp.sum(jnp.square(updates[a:b])) for a, b in bounds]))
+        sq = jnp.where(valid, jnp.square(updates[pos]), 0.0)      # [R, block]
+        norms = jnp.sqrt(jnp.dot(sq.sum(axis=1), row_of, precision=jax.lax.Precision.HIGHEST))
         scale = max_norm / jnp.maximum(norms, max_norm)
         return updates * jnp.concatenate([jnp.broadcast_to(scale[i], (b - a,))
                                           for i, (a, b) in enumerate(bounds)])

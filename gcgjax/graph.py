@@ -197,39 +197,28 @@ def _unroll_bwd(precision, squash, kernel, res, dhs):
             forget_bias=FORGET_BIAS, tf32=precision != jax.lax.Precision.HIGHEST)
         return _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre.reshape(ss.shape),
                              dc_next.reshape(h0.shape), dh_next.reshape(h0.shape), precision)
-    # Each step's d pre is one elementwise op over all 4u gate lanes (no concatenation of the
-    # four gates' parts, which XLA keeps as a kernel of its own): each lane's gate and the gate
-    # it is multiplied with, its partner (i <-> g, f <-> o, a reversal of the two halves), and
-    # the [.., u] factors tiled over the four gates.
-    width = ss.shape[-1]
-    units = width // 4
-    gate = jnp.arange(width) // units                  # 0 i, 1 f, 2 g, 3 o
-    is_g = gate == 2
-    tile = lambda x: jnp.broadcast_to(x[..., None, :], x.shape[:-1] + (4, units)).reshape(
-        x.shape[:-1] + (width,))
     dh_next = jnp.zeros_like(h0)
     dc_next = jnp.zeros_like(h0)
     dpres = [None] * n
     for t in reversed(range(n)):
-        s = ss[t]
-        act = jnp.where(is_g, jnp.tanh(s), jax.nn.sigmoid(s + FORGET_BIAS * (gate == 1)))
-        dact = jnp.where(is_g, 1.0 - act * act, act * (1.0 - act))
-        partner = act.reshape(act.shape[:-1] + (2, 2 * units))[..., ::-1, :].reshape(act.shape)
-        f, o = act[..., units:2 * units], act[..., 3 * units:]
+        i, f, g, o = jnp.split(ss[t], 4, axis=-1)
+        i, f = jax.nn.sigmoid(i), jax.nn.sigmoid(f + FORGET_BIAS)
+        g, o = jnp.tanh(g), jax.nn.sigmoid(o)
         tc = jnp.tanh(cs[t + 1])
         dh = dhs[t] + dh_next
         dc = dc_next + dh * o * (1.0 - tc * tc)
-        # d c / d gate per lane: i: g, f: c_prev, g: i (then times dc); o: d h / d o = tanh(c)
-        up = jnp.where(gate == 1, tile(dc * cs[t]),
-                       jnp.where(gate == 3, tile(dh * tc), tile(dc) * partner))
-        dpre = up * dact
+        dpre = jnp.concatenate([dc * g * i * (1.0 - i), dc * cs[t] * f * (1.0 - f),
+                                dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o)], axis=-1)
         if squash:  # d tanh(pre) / d pre, from the stored s = tanh(pre)
-            dpre = dpre * (1.0 - s * s)
+            dpre = dpre * (1.0 - ss[t] * ss[t])
         dc_next = dc * f
         dh_next = jnp.einsum("...g,ug->...u", dpre * mul[t], u, precision=precision)
         dpres[t] = dpre
-    return _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, jax.lax.optimization_barrier(jnp.stack(dpres)), dc_next, dh_next,
-                         precision)
+    # The barrier keeps the all-step sums below whole: XLA otherwise splits each into per-step
+    # partial sums fused into the loop's kernels, which then no longer fuse into one per step
+    # (compiled for an H100: 3.0 kernels a step with it, 4.0 without).
+    dpre = jax.lax.optimization_barrier(jnp.stack(dpres))
+    return _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre, dc_next, dh_next, precision)
 
 
 def _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre, dc_next, dh_next, precision):

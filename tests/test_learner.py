@@ -155,3 +155,19 @@ def test_per_tensor_clip_on_a_real_param_tree_clips_each_leaf_on_its_own():
         clipped += n > 1.0
         np.testing.assert_allclose(np.asarray(got), w / max(n, 1.0), rtol=1e-5, atol=1e-7)
     assert 0 < clipped < len(leaves)
+
+
+def test_per_segment_clip_reads_segments_longer_than_a_block_whole():
+    """Segments of 1, 5, 7 and 12 elements read as rows of 4 (a segment's last row padded): each
+    segment is scaled by c / max(||g_segment||, c) as numpy computes it, and a segment that
+    fits the norm is unchanged."""
+    sizes = [1, 5, 7, 12]
+    ids = np.repeat(np.arange(len(sizes)), sizes).astype(np.int32)
+    g = np.random.default_rng(0).normal(size=ids.size).astype(np.float32)
+    g[ids == 2] *= 0.01                                    # under the clip norm
+    tx = L.clip_per_segment(1.0, ids, block=4)
+    got = np.asarray(tx.update(jnp.asarray(g), tx.init(jnp.asarray(g)))[0])
+    for s in range(len(sizes)):
+        w = g[ids == s].astype(np.float64)
+        np.testing.assert_allclose(got[ids == s], w / max(np.linalg.norm(w), 1.0), rtol=1e-6)
+    np.testing.assert_array_equal(got[ids == 2], g[ids == 2])

@@ -155,12 +155,9 @@ def static_report(cfg, a) -> str:
     if a.target:
         if any(graph.kernel_on(k) or k == "auto"
                for k in (cfg.model.planner_kernel, cfg.model.lstm_kernel)):
-            raise SystemExit("--target compiles array ops only: Pallas picks its backend from "
+            raise ValueError("--target compiles array ops only: Pallas picks its backend from "
                              "the machine's own device")
-        try:
-            dev = gpu_targets.device(a.target)
-        except gpu_targets.NoPlugin as e:
-            raise SystemExit(str(e))
+        dev = gpu_targets.device(a.target)
         where = f"{dev.device_kind} (deviceless compile)"
     else:
         dev = jax.devices()[0]
@@ -217,7 +214,10 @@ def main(argv=None) -> None:
     cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
                 a.chunk)
     if a.static:
-        print(static_report(cfg, a), flush=True)
+        try:
+            print(static_report(cfg, a), flush=True)
+        except (ValueError, gpu_targets.NoPlugin) as e:
+            ap.error(str(e))
         return
     compiled, carry, _ = build(cfg, a.seeds, a.chunk)
     carry, logs = compiled(carry)

@@ -66,10 +66,33 @@ def test_static_count_skips_what_runs_inside_another_instruction():
     # The tuple-shaped fusion counts once; its insides, the reducer's add, tuples and
     # parameters do not; the while itself has no op_name.
     assert n == {"learn": 1, "plan": 1, "env": 1, "other": 1}
+    # Per step: the loop body's kernels; per call: the entry's (the while).
+    assert static_counts(hlo, "loop") == {"learn": 1, "plan": 1, "env": 1}
+    assert static_counts(hlo, "entry") == {"other": 1}
 
 
 def test_static_count_of_a_compiled_step_has_every_part(capsys):
     main(["--static", "--preset", "tiny", "--seeds", "1", "--chunk", "2"])
-    out = capsys.readouterr().out
+    out = capsys.readouterr().out.split("kernels per chunk call")[0]   # the per-step line
     counts = dict(re.findall(r"(plan|env|learn|replay) (\d+)", out))
     assert set(counts) >= {"plan", "env", "learn", "replay"} and int(counts["learn"]) > 10
+
+
+def test_compiling_for_a_gpu_without_one_gives_its_kernels_or_names_the_missing_plugin():
+    """With the CUDA plugin: a jitted function compiled for an H100 on this machine has GPU
+    fusions (a Triton GEMM); without it: one clear error naming what to install."""
+    import jax
+    import jax.numpy as jnp
+    import pytest
+
+    from experiments import gpu_targets
+    with pytest.raises(ValueError, match="unknown card"):
+        gpu_targets.device("h999")
+    try:
+        dev = gpu_targets.device("h100")
+    except gpu_targets.NoPlugin as e:
+        assert "jax[cuda12]" in str(e)
+        return
+    x = gpu_targets.placed(jax.ShapeDtypeStruct((256, 256), jnp.float32), dev)
+    text = jax.jit(lambda a: jnp.tanh(a @ a)).lower(x).compile().as_text()
+    assert "gemm_fusion" in text and "H100" in dev.device_kind

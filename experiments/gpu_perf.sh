@@ -8,12 +8,12 @@
 #                                                         # (MIN 1.2: three runs fit one call;
 #                                                         # CLOCK=steps: env-step schedules)
 #   bash experiments/gpu_perf.sh rows1; ... rows2         # the untimed rows: the eval car on 1 step
-#                                                         # in 4, the action table, the bf16
-#                                                         # planner kernel, seeds 1..128 (ours,
-#                                                         # dql), the packed grid
-#   bash experiments/gpu_perf.sh tbl                      # a few minutes: the action table (f32,
-#                                                         # bf16 U h) against the default, and
-#                                                         # its agreement on this card
+#                                                         # in 4, the planner's inputs, seeds
+#                                                         # 1..128 (ours, dql), the packed grid
+#   bash experiments/gpu_perf.sh tbl                      # a few minutes: the default (the action
+#                                                         # table) against the direct inputs and
+#                                                         # bf16 U h, and its agreement here
+#   bash experiments/gpu_perf.sh prof                     # profiles of the default, 3 and 64 seeds
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
@@ -59,7 +59,7 @@ try:
 except OSError:
     text = ""
 def agreed(r):  # the check_fused candidate of this row's planner
-    kernel, inputs = r.get("planner_kernel", "xla"), r.get("planner_inputs", "direct")
+    kernel, inputs = r.get("planner_kernel", "xla"), r.get("planner_inputs", "table")
     name = kernel + ("_table" if inputs == "table" and kernel != "pallas" else "") + "_bf16"
     m = re.search(rf"^{name} .*same best sequence ([\d.]+)%; J rank correlation min ([\d.]+)",
                   text, re.M)
@@ -69,7 +69,7 @@ b = min(rows, key=lambda r: r["step_ms"]) if rows else {}
 print(f"--model.planner-kernel={b.get('planner_kernel', 'xla')} "
       f"--model.lstm-kernel={b.get('lstm_kernel', 'xla')} "
       f"--model.planner-dtype={b.get('planner_dtype', 'float32')} "
-      f"--model.planner-inputs={b.get('planner_inputs', 'direct')}")
+      f"--model.planner-inputs={b.get('planner_inputs', 'table')}")
 PY
 }
 check() {  # check TIMEOUT OBS [args...]: planner agreement (and plan times) into check_fused.txt
@@ -77,19 +77,16 @@ check() {  # check TIMEOUT OBS [args...]: planner agreement (and plan times) int
   timeout "$to" python3 -m experiments.check_fused --seeds 3 --obs "$obs" --repeats 5 "$@" 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee "$OUT/check_fused.txt"
 }
-table_rows() {  # the action table at 3 seeds: bf16 U h first (a call cut short keeps it), f32
-  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table \
-    --planner-dtype bfloat16
-  bench tbl-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs table
+input_rows() {  # the planner's LSTM inputs at 3 seeds, against the default (the action table,
+  # f32): the direct GEMMs (the old default), then the table with bf16 U h
+  bench dir-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-inputs direct
+  bench tblbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-dtype bfloat16
 }
 untimed_3() {  # the default at 3 seeds, then the options it was not yet timed against: the eval
-  # car on one step in 4 (3 and 16 seeds), the action table (f32; bf16 U h), and the bf16 planner
-  # kernel with the array-op LSTM (the fastest planner measured)
+  # car on one step in 4 (3 and 16 seeds), the planner's inputs (direct; the table's bf16 U h)
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   bench ev4 150 "" -- --seeds 3 16 --eval-every 4 --repeats 3 --chunk 50
-  table_rows
-  bench pbfx-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --planner-kernel pallas \
-    --planner-dtype bfloat16
+  input_rows
 }
 seeds_table() {  # seeds_table VARIANT TAG TIMEOUT [SEEDS]: step-seeds/s against seeds
   bench "$2-seeds" "$3" "" -- --variant "$1" --seeds ${4:-1 8 32 128} --repeats 3 --chunk 50
@@ -187,10 +184,16 @@ if [ "$phase" = rows2 ]; then  # dql against seeds, then the packed grid group
   timeout 300 python3 -m experiments.bench_packed --seeds 3 --chunk 100 --repeats 3 --tag packed-dg 2>&1 \
     | grep -v -i warp | tee -a "$OUT/bench_packed.txt"
 fi
-if [ "$phase" = tbl ]; then  # the table's rows at 3 seeds, then its agreement against TF32 here
+if [ "$phase" = tbl ]; then  # the planner's inputs at 3 seeds, then the table's agreement here
   bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  table_rows
+  input_rows
   check 120 256 --candidates xla_table xla_table_bf16
+fi
+if [ "$phase" = prof ]; then  # where the default step's time goes, at 3 and at 64 seeds (goal 4)
+  for n in 3 64; do
+    timeout 120 python3 -m experiments.profile_step --seeds $n --out "$OUT/profile_$n.txt" 2>&1 \
+      | grep -v -i "import warp\|import mujoco_warp"
+  done
 fi
 if [ "$phase" = mini ]; then  # the last few device minutes: agreement, then the kernels' effect on the step
   check 90 64

@@ -77,10 +77,10 @@ class ModelConfig:
     "float32" = as the updates. With planner_inputs "table" only U h is bf16 (below). Training is
     always f32. A speed knob whose agreement with f32 is measured (``experiments/check_fused.py``:
     same first action, J's rank correlation; only the table's bf16 comes near the bar)."""
-    planner_inputs: Literal["direct", "table"] = "direct"
+    planner_inputs: Literal["direct", "table"] = "table"
     """How the planner's rollout computes the LSTM inputs W x(a) of its K x H actions: "direct" =
-    the action branch and W as GEMMs over all of them (as the updates); "table" = for a scalar
-    action the branch + W is a continuous piecewise-affine function of a, tabulated exactly once
+    the action branch and W as GEMMs over all of them (as the updates); "table" (default) = for
+    a scalar action the branch + W is a continuous piecewise-affine function of a, tabulated once
     per plan (its kinks in [-1, 1], slope and intercept per piece: ``gcgjax.action_table``), then
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside
     (the table is true f32; "direct" rounds at ``matmul_precision``); ~13x fewer FLOPs for one
@@ -91,8 +91,10 @@ class ModelConfig:
     planning only U h's operands are rounded to bf16 (f32 accumulation); W x, the initial state,
     hidden states and heads stay f32 (CPU: 99.2% same best sequence on 256 frames, 98.7% on 1024,
     rank correlation >= 0.99994; TF32, the GPU's f32 default, 99.0% on the same 1024; bf16
-    everywhere: 84%). Training and anything that needs gradients always use the direct path. Not
-    timed on a GPU yet."""
+    everywhere: 84%). Training and anything that needs gradients always use the direct path.
+    H200 (9ced7cf): 3.293 -> 3.041 ms a step at 3 seeds, 6 plans 1.432 -> 1.118 ms; against the
+    card's TF32 "direct", 99.6% same best sequence, rank correlation >= 0.999994 (256 frames).
+    The table's bf16 there: 3.023 ms, 98.4% same best sequence (under the 99% bar)."""
     matmul_precision: Literal["default", "high", "highest"] = "high"
     """Precision passed to every matmul/conv of the graph (``jax.lax.Precision``), pinned here so
     no global flag changes results silently. On H100: "default" and "high" = TF32 tensor cores

@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from gcgjax.config import Config
 from gcgjax.targets import objective
@@ -96,10 +97,23 @@ def random_plan(cfg: Config, batch: int, key: jax.Array) -> PlanResult:
 
 
 def schedule(points, step) -> jax.Array:
-    """Piecewise-linear in ``step`` through ``points`` = ((step, value), ...), constant outside."""
-    xs = jnp.asarray([float(s) for s, _ in points], jnp.float32)
-    ys = jnp.asarray([float(v) for _, v in points], jnp.float32)
-    return jnp.interp(jnp.asarray(step, jnp.float32), xs, ys)
+    """Piecewise-linear in ``step`` through ``points`` = ((step, value), ...), constant outside.
+
+    ``jnp.interp``'s arithmetic (compiled, bit for bit), with the segment found by comparing the
+    step with the handful of static points: ``jnp.interp``'s search is a device while loop in the
+    compiled step (two a step, with the loop's own launches and, on a GPU, outside CUDA graphs
+    unless XLA captures while loops)."""
+    xs = np.asarray([float(s) for s, _ in points], np.float32)
+    ys = np.asarray([float(v) for _, v in points], np.float32)
+    x = jnp.asarray(step, jnp.float32)
+    if len(xs) == 1:
+        return jnp.broadcast_to(jnp.asarray(ys[0]), x.shape)
+    i = jnp.clip(jnp.sum(x[..., None] >= xs, axis=-1), 1, len(xs) - 1)  # searchsorted, "right"
+    xs, ys = jnp.asarray(xs), jnp.asarray(ys)
+    dx, df, delta = xs[i] - xs[i - 1], ys[i] - ys[i - 1], x - xs[i - 1]
+    flat = jnp.abs(dx) <= np.spacing(np.finfo(np.float32).eps)
+    f = jnp.where(flat, ys[i - 1], ys[i - 1] + (delta / jnp.where(flat, 1.0, dx)) * df)
+    return jnp.where(x < xs[0], ys[0], jnp.where(x > xs[-1], ys[-1], f))
 
 
 def explore(cfg: Config, action: jax.Array, env_step, key: jax.Array) -> jax.Array:

@@ -87,6 +87,22 @@ def test_schedule_piecewise_linear():
     np.testing.assert_allclose(jax.jit(lambda s: P.schedule(pts, s))(4e4), 0.55, rtol=1e-6)
 
 
+def test_schedule_is_jnp_interp_bit_for_bit_without_a_loop():
+    """Compiled, the branchless schedule equals compiled jnp.interp exactly (on and between the
+    points, outside them, one point, steps as an array) and has no while loop."""
+    pts = ((0, 0.25), (8e4, 0.05), (2.4e5, 0.005))
+    xs, ys = (jnp.asarray([float(p[k]) for p in pts], jnp.float32) for k in (0, 1))
+    steps = jnp.concatenate([jnp.linspace(-1e4, 3e5, 4001), xs, jnp.nextafter(xs, 1e9),
+                             jnp.nextafter(xs, -1e9)]).astype(jnp.float32)
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda s: P.schedule(pts, s))(steps)),
+                                  np.asarray(jax.jit(lambda s: jnp.interp(s, xs, ys))(steps)))
+    np.testing.assert_array_equal(np.asarray(P.schedule(((5, 0.3),), steps)),
+                                  np.full(steps.shape, np.float32(0.3)))
+    hlo = jax.jit(lambda s: P.schedule(pts, s)).lower(jnp.float32(3.0)).as_text()
+    assert "while" not in hlo
+    assert "while" in jax.jit(lambda s: jnp.interp(s, xs, ys)).lower(jnp.float32(3.0)).as_text()
+
+
 def test_explore():
     a = jnp.full((4000, 1), 0.9)
     greedy = Config(explore=ExploreConfig(gaussian_sigma=((0, 0.0),), epsilon=((0, 0.0),)))

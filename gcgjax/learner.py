@@ -79,13 +79,13 @@ def clip_per_segment(max_norm: float, segment_ids: np.ndarray,
     row_len = np.array([e - r for r, e, _ in rows], np.int32)
     row_of = np.zeros((len(rows), len(bounds)), np.float32)
     row_of[np.arange(len(rows)), [s for _, _, s in rows]] = 1.0
-    lane = np.arange(block, dtype=np.int32)
-    pos = np.minimum(row_start[:, None] + lane[None, :], n - 1)   # [R, block], in range
-    valid = lane[None, :] < row_len[:, None]
 
     def clip(updates, params=None):
         del params
-        sq = jnp.where(valid, jnp.square(updates[pos]), 0.0)      # [R, block]
+        # The [R, block] positions are computed in the kernel (iota), not stored as a constant.
+        lane = jax.lax.broadcasted_iota(jnp.int32, (len(rows), block), 1)
+        pos = jnp.minimum(jnp.asarray(row_start)[:, None] + lane, n - 1)
+        sq = jnp.where(lane < jnp.asarray(row_len)[:, None], jnp.square(updates[pos]), 0.0)
         norms = jnp.sqrt(jnp.dot(sq.sum(axis=1), row_of, precision=jax.lax.Precision.HIGHEST))
         scale = max_norm / jnp.maximum(norms, max_norm)
         return updates * jnp.concatenate([jnp.broadcast_to(scale[i], (b - a,))

@@ -11,8 +11,8 @@ fusions) by part, per env step (those inside the chunk's loop, whose body is one
 chunk (the rest). On a GPU backend, or compiled for one with ``--target`` (``gpu_targets``: XLA's
 deviceless compile, on any machine with the CUDA plugin), that is the kernels a step launches;
 on CPU a proxy for how the step splits into launches. (An H100's trace at ac0f0de had 931
-kernels a step: learn 749, plan 76, env 35, replay 7; ``--static --target h100`` at that commit
-counts 932 per step: learn 772, plan 80, env 36, replay 7.)
+kernels a step: learn 749, plan 76, env 35, replay 7; the same deviceless compile of that commit
+has 932 in the loop body: learn 772, plan 80, env 36, replay 7.)
 
 Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
@@ -152,20 +152,14 @@ def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
 
 def static_report(cfg, a) -> str:
     """Compile one chunk (for ``a.target`` if set) and count its kernels by part (``--static``)."""
-    if a.target:
-        if any(graph.kernel_on(k) or k == "auto"
-               for k in (cfg.model.planner_kernel, cfg.model.lstm_kernel)):
-            raise ValueError("--target compiles array ops only: Pallas picks its backend from "
-                             "the machine's own device")
-        dev = gpu_targets.device(a.target)
-        where = f"{dev.device_kind} (deviceless compile)"
-    else:
-        dev = jax.devices()[0]
-        where = dev.device_kind
+    if a.target and any(graph.kernel_on(k) or k == "auto"
+                        for k in (cfg.model.planner_kernel, cfg.model.lstm_kernel)):
+        raise ValueError("--target compiles array ops only: Pallas picks its backend from the "
+                         "machine's own device")
+    dev = gpu_targets.device(a.target) if a.target else jax.devices()[0]
+    where = dev.device_kind + (" (deviceless compile)" if a.target else "")
     tr = Trainer(cfg)
-    carry = jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds)))
-    if a.target:
-        carry = gpu_targets.placed(carry, dev)
+    carry = gpu_targets.placed(jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds))), dev)
     text = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile().as_text()
     if a.dump:
         with open(a.dump, "w") as f:

@@ -99,8 +99,7 @@ def test_schedule_is_jnp_interp_bit_for_bit_without_a_loop():
     np.testing.assert_array_equal(np.asarray(P.schedule(((5, 0.3),), steps)),
                                   np.full(steps.shape, np.float32(0.3)))
     hlo = jax.jit(lambda s: P.schedule(pts, s)).lower(jnp.float32(3.0)).as_text()
-    assert "while" not in hlo
-    assert "while" in jax.jit(lambda s: jnp.interp(s, xs, ys)).lower(jnp.float32(3.0)).as_text()
+    assert "while" not in hlo   # (jnp.interp's searchsorted lowers to one, in jax 0.10)
 
 
 def test_explore():

@@ -17,6 +17,8 @@
 #   bash experiments/gpu_perf.sh fin1; fin2; fin3; fin4 [MIN]  # what is left: the eval plan's
 #                                                         # launch, profiles, seeds (ours, dql),
 #                                                         # the packed grid, the CLI run
+#   bash experiments/gpu_perf.sh lstm                     # the training LSTM's kernels against
+#                                                         # .base, then the eval plan apart
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
 #   bash experiments/gpu_perf.sh bench                    # env, graph and step benchmarks
 #   bash experiments/gpu_perf.sh seeds [LIST]             # step-seeds/s against seeds, ours and dql
@@ -215,6 +217,15 @@ eval_plan_rows() {  # the eval car's plan apart from the training car's (train.e
   bench epc-3 110 "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT" -- --seeds 3 --repeats 3 \
     --chunk 50 --eval-plan apart stream
 }
+if [ "$phase" = lstm ]; then  # the training LSTM's kernels (new: 8 warps, loop-invariant operands
+  # read once, only the recurrence stored) and the array-op backward's new form, against .base
+  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  bench xla-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  bench lstmk-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
+  bench pkbf-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas \
+    --planner-kernel pallas --planner-dtype bfloat16
+  bench ep-3 110 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan apart stream
+fi
 if [ "$phase" = fin0 ]; then  # the last few device minutes: the eval plan's rows alone
   eval_plan_rows
 fi

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import dataclasses
 import glob
 import gzip
@@ -39,7 +40,7 @@ import jax
 
 from experiments import gpu_targets
 from experiments.bench_step import EVAL_PLANS, add_model_flags, build, sized, with_model_flags
-from gcgjax import graph, presets, variants
+from gcgjax import fused, presets, variants
 from gcgjax.loop import Trainer, seed_keys
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
@@ -184,15 +185,13 @@ def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
 
 def static_report(cfg, a) -> str:
     """Compile one chunk (for ``a.target`` if set) and count its kernels by part (``--static``)."""
-    if a.target and any(graph.kernel_on(k) or k == "auto"
-                        for k in (cfg.model.planner_kernel, cfg.model.lstm_kernel)):
-        raise ValueError("--target compiles array ops only: Pallas picks its backend from the "
-                         "machine's own device")
     dev = gpu_targets.device(a.target) if a.target else jax.devices()[0]
     where = dev.device_kind + (" (deviceless compile)" if a.target else "")
     tr = Trainer(cfg)
     carry = gpu_targets.placed(jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds))), dev)
-    text = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile().as_text()
+    # For a target, Pallas kernels lower for its GPU too (not interpret mode, as on this CPU).
+    with fused.compiling_for_gpu() if a.target else contextlib.nullcontext():
+        text = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile().as_text()
     if a.dump:
         with open(a.dump, "w") as f:
             f.write(text)

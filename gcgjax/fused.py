@@ -16,12 +16,34 @@ mode (tests compare it with the array-op path there).
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import jax
 import jax.numpy as jnp
 
 from gcgjax.config import Config
+
+_FOR_GPU = False  # set while compiling_for_gpu() is active
+
+
+def on_gpu() -> bool:
+    """Whether the kernels lower for a GPU (else they run in Pallas' interpret mode): the default
+    backend is one, or a deviceless compile for one is under way (``compiling_for_gpu``)."""
+    return _FOR_GPU or jax.default_backend() == "gpu"
+
+
+@contextlib.contextmanager
+def compiling_for_gpu():
+    """Trace the kernels (and ``model.*_kernel="auto"``) as for a GPU, on any machine: for XLA's
+    deviceless compile (``experiments.gpu_targets``), which has no GPU backend to ask."""
+    global _FOR_GPU
+    old, _FOR_GPU = _FOR_GPU, True
+    try:
+        yield
+    finally:
+        _FOR_GPU = old
+
 
 # Launch shapes (measured on an H200 with experiments/check_fused.py; see experiments/results).
 BLOCK = 32   # sequences per planner program
@@ -128,7 +150,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     u = cfg.model.lstm_units
     value = cfg.output == "value"
     if interpret is None:
-        interpret = jax.default_backend() != "gpu"
+        interpret = not on_gpu()
     weights = _kernel_weights(cfg, params)
     if bf16:
         mats = _MATMUL_WEIGHTS + ((14,) if value else ())
@@ -169,7 +191,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
 # products over all steps (weight gradients, W x) stay big GEMMs outside (graph.mi_lstm_unroll).
 
 ROWS = 32        # windows per LSTM program
-LSTM_WARPS = 4   # warps per LSTM program
+LSTM_WARPS = 8   # warps per LSTM program (4 spill registers in the forward: ptxas, sm_90a)
 
 
 def _gate_major(x: jax.Array, units: int) -> jax.Array:
@@ -184,10 +206,18 @@ def _gate_minor(x: jax.Array) -> jax.Array:
     return jnp.moveaxis(x, 1, 2).reshape(t, n, 4 * u)
 
 
+# Both kernels read their loop-invariant operands (U, the gate vectors) once, before the loop, and
+# store only the recurrence's own results (h, c; dc, dh): everything else is computed outside, for
+# all steps at once. Triton moves each tile loaded or stored inside the loop between layouts through
+# shared memory, two barriers each: that, not the products, is what a step costs here.
+
 def _lstm_fwd_kernel(c0_ref, h0_ref, wx_ref, ug_ref, al_ref, be1_ref, be2_ref, bias_ref,
-                     hs_ref, cs_ref, s_ref, uh_ref, *, steps, squash, forget_bias, tf32):
+                     hs_ref, cs_ref, *, steps, squash, forget_bias, tf32):
     dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32,
                             precision=None if tf32 else jax.lax.Precision.HIGHEST)
+    ug = [ug_ref[g] for g in range(4)]
+    vec = lambda r: [r[g][None, :] for g in range(4)]
+    al, be1, be2, bias = vec(al_ref), vec(be1_ref), vec(be2_ref), vec(bias_ref)
     cs_ref[0] = c0_ref[...]
 
     def step(t, ch):
@@ -195,13 +225,8 @@ def _lstm_fwd_kernel(c0_ref, h0_ref, wx_ref, ug_ref, al_ref, be1_ref, be2_ref, b
         gates = []
         for g in range(4):
             wx = wx_ref[t, g]
-            uh = dot(h, ug_ref[g])
-            pre = (al_ref[g][None, :] * wx + be1_ref[g][None, :]) * uh \
-                + be2_ref[g][None, :] * wx + bias_ref[g][None, :]
-            gate_in = jnp.tanh(pre) if squash else pre
-            s_ref[t, g] = gate_in
-            uh_ref[t, g] = uh
-            gates.append(gate_in)
+            pre = (al[g] * wx + be1[g]) * dot(h, ug[g]) + be2[g] * wx + bias[g]
+            gates.append(jnp.tanh(pre) if squash else pre)
         i, f, gg, o = gates
         c = jax.nn.sigmoid(f + forget_bias) * c + jax.nn.sigmoid(i) * jnp.tanh(gg)
         h = jax.nn.sigmoid(o) * jnp.tanh(c)
@@ -212,31 +237,23 @@ def _lstm_fwd_kernel(c0_ref, h0_ref, wx_ref, ug_ref, al_ref, be1_ref, be2_ref, b
     jax.lax.fori_loop(0, steps, step, (c0_ref[...], h0_ref[...]))
 
 
-def _lstm_bwd_kernel(s_ref, cs_ref, dhs_ref, mul_ref, ut_ref, dpre_ref, dc0_ref, dh0_ref, *,
-                     steps, squash, forget_bias, tf32):
+def _lstm_bwd_kernel(dhs_ref, a_ref, km_ref, f_ref, ut_ref, dc_ref, dh_ref, dc0_ref, dh0_ref, *,
+                     steps, tf32):
     dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32,
                             precision=None if tf32 else jax.lax.Precision.HIGHEST)
+    ut = [ut_ref[g] for g in range(4)]
 
     def step(j, carry):
         dh_next, dc_next = carry
         t = steps - 1 - j
-        sq = [s_ref[t, g] for g in range(4)]  # gate inputs: tanh(pre) with squash, else pre
-        i, f, o = (jax.nn.sigmoid(sq[0]), jax.nn.sigmoid(sq[1] + forget_bias),
-                   jax.nn.sigmoid(sq[3]))
-        gg = jnp.tanh(sq[2])
-        c = cs_ref[t + 1]
-        tc = jnp.tanh(c)
         dh = dhs_ref[t] + dh_next
-        dc = dc_next + dh * o * (1.0 - tc * tc)
-        d = [dc * gg * i * (1.0 - i), dc * cs_ref[t] * f * (1.0 - f), dc * i * (1.0 - gg * gg),
-             dh * tc * o * (1.0 - o)]
-        if squash:
-            d = [dk * (1.0 - s * s) for dk, s in zip(d, sq)]
-        dh_prev = jnp.zeros_like(dh)
-        for g in range(4):
-            dpre_ref[t, g] = d[g]
-            dh_prev = dh_prev + dot(d[g] * mul_ref[t, g], ut_ref[g])
-        return dh_prev, dc * f
+        dc = dc_next + dh * a_ref[t]
+        dc_ref[t] = dc
+        dh_ref[t] = dh
+        dh_prev = dot(dh * km_ref[t, 3], ut[3])
+        for g in range(3):  # i, f, g: their pre-activations' gradients are dc times a factor
+            dh_prev = dh_prev + dot(dc * km_ref[t, g], ut[g])
+        return dh_prev, dc * f_ref[t]
 
     zero = jnp.zeros(dc0_ref.shape, jnp.float32)
     dh0, dc0 = jax.lax.fori_loop(0, steps, step, (zero, zero))
@@ -278,14 +295,13 @@ def lstm_supported(units: int) -> bool:
 
 def lstm_forward(c0, h0, wx, u, alpha, beta1, beta2, bias, *, squash: bool, forget_bias: float,
                  tf32: bool, interpret: bool | None = None):
-    """The MI-LSTM unroll's forward with its residuals, fused over the steps.
+    """The MI-LSTM unroll's forward recurrence, fused over the steps.
 
     c0, h0: f32[N, u]; wx: f32[T, N, 4u]; u: f32[u, 4u]; alpha, beta1, beta2, bias: f32[4u]
     (without the forget bias, which is added to the forget gate's input after the squash) ->
-    hs f32[T, N, u], cs f32[T + 1, N, u] (c0 first), ss f32[T, N, 4u] (the gate inputs: tanh(pre)
-    with ``squash``, else pre), uhs f32[T, N, 4u] (U h). As ``graph._mi_step``.
+    hs f32[T, N, u], cs f32[T + 1, N, u] (c0 first). As ``graph._mi_step``.
     """
-    interpret = jax.default_backend() != "gpu" if interpret is None else interpret
+    interpret = not on_gpu() if interpret is None else interpret
     steps, n, g4 = wx.shape
     units = g4 // 4
     rows, blk = _rows_padded(n)
@@ -295,37 +311,34 @@ def lstm_forward(c0, h0, wx, u, alpha, beta1, beta2, bias, *, squash: bool, forg
     args += [x.reshape(4, units) for x in (alpha, beta1, beta2, bias)]
     f32 = jnp.float32
     outs = [jax.ShapeDtypeStruct((steps, rows, units), f32),
-            jax.ShapeDtypeStruct((steps + 1, rows, units), f32),
-            jax.ShapeDtypeStruct((steps, 4, rows, units), f32),
-            jax.ShapeDtypeStruct((steps, 4, rows, units), f32)]
+            jax.ShapeDtypeStruct((steps + 1, rows, units), f32)]
     kernel = functools.partial(_lstm_fwd_kernel, steps=steps, squash=squash,
                                forget_bias=forget_bias, tf32=tf32)
-    hs, cs, pres, uhs = _call(kernel, rows, blk, args, [0, 0, 2, None, None, None, None, None],
-                              outs, [1, 1, 2, 2], interpret)
-    return hs[:, :n], cs[:, :n], _gate_minor(pres)[:, :n], _gate_minor(uhs)[:, :n]
+    hs, cs = _call(kernel, rows, blk, args, [0, 0, 2, None, None, None, None, None], outs, [1, 1],
+                   interpret)
+    return hs[:, :n], cs[:, :n]
 
 
-def lstm_backward(pres, cs, dhs, mul, u, *, squash: bool, forget_bias: float, tf32: bool,
-                  interpret: bool | None = None):
+def lstm_backward(dhs, a, km, f, u, *, tf32: bool, interpret: bool | None = None):
     """The sequential part of the unroll's backward, fused over the steps.
 
-    pres: f32[T, N, 4u] the forward's gate inputs (ss); cs: f32[T + 1, N, u]; dhs: f32[T, N, u] (the
-    cotangent of hs); mul: f32[T, N, 4u] = d pre / d (U h); u: f32[u, 4u] -> dpres f32[T, N, 4u]
-    (d loss / d raw pre-activation), dc0 f32[N, u], dh0 f32[N, u].
+    dhs: f32[T, N, u] (the cotangent of hs); a, f: f32[T, N, u] and km: f32[T, N, 4u], the
+    recurrence-free factors (``graph._bwd_coefficients``: dc_t = dc_{t+1} f_{t+1} + dh_t a_t, and
+    the pre-activations' gradient times d pre / d (U h) is (dc, dc, dc, dh) * km per gate i, f, g,
+    o); u: f32[u, 4u] -> dc f32[T, N, u], dh f32[T, N, u] (d loss / d c_t, d h_t, all paths),
+    dc0 f32[N, u], dh0 f32[N, u].
     """
-    interpret = jax.default_backend() != "gpu" if interpret is None else interpret
-    steps, n, g4 = pres.shape
-    units = g4 // 4
+    interpret = not on_gpu() if interpret is None else interpret
+    steps, n, units = dhs.shape
     rows, blk = _rows_padded(n)
     pad = lambda x, ax: jnp.pad(x, [(0, rows - n) if d == ax else (0, 0) for d in range(x.ndim)])
     ut = jnp.swapaxes(jnp.moveaxis(u.reshape(units, 4, units), 1, 0), 1, 2)  # [4, u, u]: U_g^T
-    args = [pad(_gate_major(pres, units), 2), pad(cs, 1), pad(dhs, 1),
-            pad(_gate_major(mul, units), 2), ut]
+    args = [pad(dhs, 1), pad(a, 1), pad(_gate_major(km, units), 2), pad(f, 1), ut]
     f32 = jnp.float32
-    outs = [jax.ShapeDtypeStruct((steps, 4, rows, units), f32),
+    outs = [jax.ShapeDtypeStruct((steps, rows, units), f32),
+            jax.ShapeDtypeStruct((steps, rows, units), f32),
             jax.ShapeDtypeStruct((rows, units), f32), jax.ShapeDtypeStruct((rows, units), f32)]
-    kernel = functools.partial(_lstm_bwd_kernel, steps=steps, squash=squash,
-                               forget_bias=forget_bias, tf32=tf32)
-    dpres, dc0, dh0 = _call(kernel, rows, blk, args, [2, 1, 1, 2, None], outs, [2, 0, 0],
-                            interpret)
-    return _gate_minor(dpres)[:, :n], dc0[:n], dh0[:n]
+    kernel = functools.partial(_lstm_bwd_kernel, steps=steps, tf32=tf32)
+    dc, dh, dc0, dh0 = _call(kernel, rows, blk, args, [1, 1, 2, 1, None], outs, [1, 1, 0, 0],
+                             interpret)
+    return dc[:, :n], dh[:, :n], dc0[:n], dh0[:n]

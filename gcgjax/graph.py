@@ -49,7 +49,7 @@ xavier = nn.initializers.xavier_uniform()
 def kernel_on(choice: str) -> bool:
     """A ``model.*_kernel`` choice resolved: "auto" = the Pallas kernel on a GPU, else array ops."""
     if choice == "auto":
-        return jax.default_backend() == "gpu"
+        return fused.on_gpu()
     return choice == "pallas"
 
 
@@ -172,11 +172,17 @@ def _rows(x, lead):
 
 def _unroll_fwd(c0, h0, wx, u, alpha, beta1, beta2, bias, precision, squash, kernel):
     if kernel:
-        hs, cs, ss, uhs = fused.lstm_forward(
+        hs, cs = fused.lstm_forward(
             _rows(c0, 0), _rows(h0, 0), _rows(wx, 1), u, alpha, beta1, beta2, bias,
             squash=squash, forget_bias=FORGET_BIAS, tf32=precision != jax.lax.Precision.HIGHEST)
         back = lambda x: x.reshape(x.shape[:1] + c0.shape[:-1] + x.shape[-1:])
-        hs, cs, ss, uhs = back(hs), back(cs), back(ss), back(uhs)
+        hs, cs = back(hs), back(cs)
+        # U h and the gate inputs again, for all steps at once: one GEMM and one fusion here cost
+        # less than the kernel storing them step by step.
+        hprev = jnp.concatenate([h0[None], hs[:-1]], axis=0)
+        uhs = jnp.einsum("t...u,ug->t...g", hprev, u, precision=precision)
+        pre = (alpha * wx + beta1) * uhs + (beta2 * wx + bias)
+        ss = jnp.tanh(pre) if squash else pre
         return hs, (h0, hs, cs, ss, uhs, wx, u, alpha, beta1, beta2)
     c, h, hs, cs, ss, uhs = c0, h0, [], [c0], [], []
     for t in range(wx.shape[0]):
@@ -189,36 +195,49 @@ def _unroll_fwd(c0, h0, wx, u, alpha, beta1, beta2, bias, precision, squash, ker
 
 def _unroll_bwd(precision, squash, kernel, res, dhs):
     h0, hs, cs, ss, uhs, wx, u, alpha, beta1, beta2 = res
-    n = wx.shape[0]
-    mul = alpha * wx + beta1                      # d pre / d (U h), all steps (fused)
+    # What does not depend on the recurrence, for all steps at once: the gates' derivatives as
+    # factors, so that a step of the backward is a few products and one GEMM.
+    a, k, f = _bwd_coefficients(ss, cs, squash)
+    mul = alpha * wx + beta1                      # d pre / d (U h)
+    km = k * mul
     if kernel:
-        dpre, dc_next, dh_next = fused.lstm_backward(
-            _rows(ss, 1), _rows(cs, 1), _rows(dhs, 1), _rows(mul, 1), u, squash=squash,
-            forget_bias=FORGET_BIAS, tf32=precision != jax.lax.Precision.HIGHEST)
-        return _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre.reshape(ss.shape),
-                             dc_next.reshape(h0.shape), dh_next.reshape(h0.shape), precision)
-    dh_next = jnp.zeros_like(h0)
-    dc_next = jnp.zeros_like(h0)
-    dpres = [None] * n
-    for t in reversed(range(n)):
-        i, f, g, o = jnp.split(ss[t], 4, axis=-1)
-        i, f = jax.nn.sigmoid(i), jax.nn.sigmoid(f + FORGET_BIAS)
-        g, o = jnp.tanh(g), jax.nn.sigmoid(o)
-        tc = jnp.tanh(cs[t + 1])
-        dh = dhs[t] + dh_next
-        dc = dc_next + dh * o * (1.0 - tc * tc)
-        dpre = jnp.concatenate([dc * g * i * (1.0 - i), dc * cs[t] * f * (1.0 - f),
-                                dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o)], axis=-1)
-        if squash:  # d tanh(pre) / d pre, from the stored s = tanh(pre)
-            dpre = dpre * (1.0 - ss[t] * ss[t])
-        dc_next = dc * f
-        dh_next = jnp.einsum("...g,ug->...u", dpre * mul[t], u, precision=precision)
-        dpres[t] = dpre
-    # The barrier keeps the all-step sums below whole: XLA otherwise splits each into per-step
-    # partial sums fused into the loop's kernels, which then no longer fuse into one per step
-    # (compiled for an H100: 3.0 kernels a step with it, 4.0 without).
-    dpre = jax.lax.optimization_barrier(jnp.stack(dpres))
+        dc, dh, dc_next, dh_next = fused.lstm_backward(
+            _rows(dhs, 1), _rows(a, 1), _rows(km, 1), _rows(f, 1), u,
+            tf32=precision != jax.lax.Precision.HIGHEST)
+        dc, dh = dc.reshape(dhs.shape), dh.reshape(dhs.shape)
+        dc_next, dh_next = dc_next.reshape(h0.shape), dh_next.reshape(h0.shape)
+    else:
+        dh_next = jnp.zeros_like(h0)
+        dc_next = jnp.zeros_like(h0)
+        dcs, dhs_all = [None] * wx.shape[0], [None] * wx.shape[0]
+        for t in reversed(range(wx.shape[0])):
+            dh = dhs[t] + dh_next
+            dc = dc_next + dh * a[t]
+            dcs[t], dhs_all[t] = dc, dh
+            dch = jnp.concatenate([dc, dc, dc, dh], axis=-1)
+            dh_next = jnp.einsum("...g,ug->...u", dch * km[t], u, precision=precision)
+            dc_next = dc * f[t]
+        dc, dh = jnp.stack(dcs), jnp.stack(dhs_all)
+    dpre = jnp.concatenate([dc, dc, dc, dh], axis=-1) * k    # d loss / d pre, all steps
     return _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre, dc_next, dh_next, precision)
+
+
+def _bwd_coefficients(ss, cs, squash):
+    """The recurrence-free factors of the backward, all steps at once.
+
+    ss: f32[T, ..., 4u] the gate inputs, cs: f32[T + 1, ..., u] (c0 first) -> (a, k, f): a f32[T,
+    ..., u] = d c_t / d h_t through the output gate; k f32[T, ..., 4u] with d loss / d pre =
+    (dc, dc, dc, dh) * k for the gates (i, f, g, o); f f32[T, ..., u] the forget gates
+    (d c_{t-1} gets dc_t * f_t). dc, dh: d loss / d c_t, d h_t along all paths."""
+    i, f, g, o = jnp.split(ss, 4, axis=-1)
+    i, f = jax.nn.sigmoid(i), jax.nn.sigmoid(f + FORGET_BIAS)
+    g, o = jnp.tanh(g), jax.nn.sigmoid(o)
+    tc = jnp.tanh(cs[1:])
+    k = jnp.concatenate([g * i * (1.0 - i), cs[:-1] * f * (1.0 - f), i * (1.0 - g * g),
+                         tc * o * (1.0 - o)], axis=-1)
+    if squash:  # d tanh(pre) / d pre, from the stored s = tanh(pre)
+        k = k * (1.0 - ss * ss)
+    return o * (1.0 - tc * tc), k, f
 
 
 def _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre, dc_next, dh_next, precision):

@@ -118,12 +118,11 @@ def test_kernels_lower_to_triton_for_a_gpu():
     n, t, u = 32, 16, 64
     fwd = lambda *a: fused.lstm_forward(*a, squash=True, forget_bias=1.0, tf32=True,
                                         interpret=False)
-    bwd = lambda *a: fused.lstm_backward(*a, squash=True, forget_bias=1.0, tf32=True,
-                                         interpret=False)
+    bwd = lambda *a: fused.lstm_backward(*a, tf32=True, interpret=False)
     z4 = jnp.zeros(4 * u)
     assert "xla.gpu.triton" in lower(fwd, *seeds(jnp.zeros((n, u)), jnp.zeros((n, u)),
                                                  jnp.zeros((t, n, 4 * u)), jnp.zeros((u, 4 * u)),
                                                  z4, z4, z4, z4))
-    assert "xla.gpu.triton" in lower(bwd, *seeds(jnp.zeros((t, n, 4 * u)), jnp.zeros((t + 1, n, u)),
-                                                 jnp.zeros((t, n, u)), jnp.zeros((t, n, 4 * u)),
+    tile = jnp.zeros((t, n, u))
+    assert "xla.gpu.triton" in lower(bwd, *seeds(tile, tile, jnp.zeros((t, n, 4 * u)), tile,
                                                  jnp.zeros((u, 4 * u))))

@@ -71,3 +71,19 @@ def test_gate_closed_leaves_the_state_unchanged():
     assert not bool(gate) and float(ms["loss"]) == 0.0
     for a, b in zip(jax.tree.leaves(fast.params), jax.tree.leaves(c.train.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_updates_through_the_lstm_kernels_equal_the_array_ops():
+    """model.lstm_kernel="pallas" (the training unroll as two fused kernels; interpret mode here):
+    one step's updates give the array ops' parameters and loss to rounding."""
+    cfg = _tiny("collision_nobootstrap")
+    trs = [Trainer(cfg.replace(model=dataclasses.replace(cfg.model, lstm_kernel=k)))
+           for k in ("xla", "pallas")]
+    c = _filled_carry(trs[0], 40)
+    key = jax.random.PRNGKey(11)
+    uses = [str(jax.make_jaxpr(tr.learn)(c, c.replay, key)).count("pallas_call") for tr in trs]
+    assert uses[0] == 0 and uses[1] >= 2, uses  # the kernels' forward and backward
+    (a, _, ma), (b, _, mb) = (jax.jit(tr.learn)(c, c.replay, key) for tr in trs)
+    np.testing.assert_allclose(float(ma["loss"]), float(mb["loss"]), rtol=1e-5)
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)

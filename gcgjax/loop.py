@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.experimental.compute_on import compute_on
+from jax.experimental import compute_on
 
 import envs
 from gcgjax import lanes, learner, planner
@@ -83,6 +83,14 @@ def _inlined(fn):
         with jax.disable_jit():
             return fn(*args)
     return inline
+
+
+def _on_stream(fn, stream: str):
+    """fn as one call on a GPU stream (``stream``: "gpu_stream:N"), through jax's function form of
+    the annotation: ``compute_on2`` up to jax 0.10, ``compute_on`` itself from 0.11 (where the
+    context-manager form is gone)."""
+    wrap = getattr(compute_on, "compute_on2", compute_on.compute_on)
+    return wrap(fn, compute_type=stream, out_memory_spaces=jax.memory.Space.Device)
 
 
 class Trainer:
@@ -170,8 +178,7 @@ class Trainer:
                 return jax.tree.map(lambda x: x[0], p), jax.tree.map(lambda x: x[1], p)
             ev_args = (c.eval_params, c.eval_car.obs[None], keys[1], c.plan[n:])
             if cfg.train.eval_plan == "stream":  # the annotation is ignored off a GPU
-                with compute_on("gpu_stream:1"):  # a call of its own, launched on stream 1
-                    ev = jax.jit(_inlined(plan))(*ev_args)
+                ev = _on_stream(_inlined(plan), "gpu_stream:1")(*ev_args)  # a call of its own
             else:
                 ev = plan(*ev_args)
             return cars(), ev

@@ -73,19 +73,17 @@ def clip_per_segment(max_norm: float, segment_ids: np.ndarray,
     n = len(segment_ids)
     starts = np.flatnonzero(np.r_[True, segment_ids[1:] != segment_ids[:-1]])
     bounds = list(zip(starts.tolist(), np.r_[starts[1:], n].tolist()))
-    rows = [(r, min(r + block, b), s) for s, (a, b) in enumerate(bounds)
-            for r in range(a, b, block)]
-    row_start = np.array([r for r, _, _ in rows], np.int32)
-    row_len = np.array([e - r for r, e, _ in rows], np.int32)
+    rows = [s for s, (a, b) in enumerate(bounds) for _ in range(a, b, block)]
     row_of = np.zeros((len(rows), len(bounds)), np.float32)
-    row_of[np.arange(len(rows)), [s for _, _, s in rows]] = 1.0
+    row_of[np.arange(len(rows)), rows] = 1.0
 
     def clip(updates, params=None):
         del params
-        # The [R, block] positions are computed in the kernel (iota), not stored as a constant.
-        lane = jax.lax.broadcasted_iota(jnp.int32, (len(rows), block), 1)
-        pos = jnp.minimum(jnp.asarray(row_start)[:, None] + lane, n - 1)
-        sq = jnp.where(lane < jnp.asarray(row_len)[:, None], jnp.square(updates[pos]), 0.0)
+        # Static slices, each segment zero-padded to whole rows. (A gather of the rows was one
+        # strided read: under the seeds' vmap XLA put the seed axis innermost, 33 us an update on
+        # an H200.)
+        sq = jnp.concatenate([jnp.pad(jnp.square(updates[a:b]), (0, -(b - a) % block))
+                              .reshape(-1, block) for a, b in bounds])
         norms = jnp.sqrt(jnp.dot(sq.sum(axis=1), row_of, precision=jax.lax.Precision.HIGHEST))
         scale = max_norm / jnp.maximum(norms, max_norm)
         return updates * jnp.concatenate([jnp.broadcast_to(scale[i], (b - a,))

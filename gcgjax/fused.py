@@ -191,7 +191,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
 # products over all steps (weight gradients, W x) stay big GEMMs outside (graph.mi_lstm_unroll).
 
 ROWS = 32        # windows per LSTM program
-LSTM_WARPS = 8   # warps per LSTM program (4 spill registers in the forward: ptxas, sm_90a)
+LSTM_WARPS = 8   # warps per LSTM program (at 4 the forward spills registers: ptxas -v, sm_90a)
 
 
 def _gate_major(x: jax.Array, units: int) -> jax.Array:

@@ -209,15 +209,15 @@ def _unroll_bwd(precision, squash, kernel, res, dhs):
     else:
         dh_next = jnp.zeros_like(h0)
         dc_next = jnp.zeros_like(h0)
-        dcs, dhs_all = [None] * wx.shape[0], [None] * wx.shape[0]
+        dc_at, dh_at = [None] * wx.shape[0], [None] * wx.shape[0]
         for t in reversed(range(wx.shape[0])):
             dh = dhs[t] + dh_next
             dc = dc_next + dh * a[t]
-            dcs[t], dhs_all[t] = dc, dh
+            dc_at[t], dh_at[t] = dc, dh
             dch = jnp.concatenate([dc, dc, dc, dh], axis=-1)
             dh_next = jnp.einsum("...g,ug->...u", dch * km[t], u, precision=precision)
             dc_next = dc * f[t]
-        dc, dh = jnp.stack(dcs), jnp.stack(dhs_all)
+        dc, dh = jnp.stack(dc_at), jnp.stack(dh_at)
     dpre = jnp.concatenate([dc, dc, dc, dh], axis=-1) * k    # d loss / d pre, all steps
     return _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre, dc_next, dh_next, precision)
 

@@ -17,6 +17,9 @@
 #   bash experiments/gpu_perf.sh fin1; fin2; fin3; fin4 [MIN]  # what is left: the eval plan's
 #                                                         # launch, profiles, seeds (ours, dql),
 #                                                         # the packed grid, the CLI run
+#   bash experiments/gpu_perf.sh next                     # one call: this tree against .base,
+#                                                         # experiments/candidates, eval-plan stream
+#   bash experiments/gpu_perf.sh cand                     # the candidate patches alone
 #   bash experiments/gpu_perf.sh lstm                     # the training LSTM's kernels against
 #                                                         # .base, then the eval plan apart
 #   bash experiments/gpu_perf.sh mini                     # the last few device minutes
@@ -217,6 +220,31 @@ eval_plan_rows() {  # the eval car's plan apart from the training car's (train.e
   bench epc-3 110 "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT" -- --seeds 3 --repeats 3 \
     --chunk 50 --eval-plan apart stream
 }
+candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
+  # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change)
+  for p in experiments/candidates/*.patch; do
+    local name dir extra=""
+    name=$(basename "$p" .patch); dir="/tmp/cand_$name"
+    rm -rf "$dir"; mkdir -p "$dir"; tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$dir"
+    (cd "$dir" && { git apply "$p" 2>/dev/null || patch -s -p1 < "$p"; }) \
+      || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }
+    case "$name" in lstm_*) extra="--lstm-kernel pallas";; esac
+    (cd "$dir" && PYTHONPATH="$HOME/site:$dir" bench "cand-$name" "$1" "" -- --seeds 3 --repeats 3 \
+      --chunk 50 $extra)
+  done
+}
+if [ "$phase" = next ]; then  # the next session's first call: this tree against .base (put the
+  # last timed commit there: the clip's static rows since), the candidate patches, eval-plan stream
+  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
+  candidates 70
+  bench eps-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan stream
+fi
+if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree
+  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  candidates 80
+fi
 if [ "$phase" = lstm ]; then  # the training LSTM's kernels (new: 8 warps, loop-invariant operands
   # read once, only the recurrence stored) and the array-op backward's new form, against .base
   if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi

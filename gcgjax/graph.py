@@ -155,10 +155,11 @@ def mi_lstm_unroll_reference(c0, h0, wx, u, alpha, beta1, beta2, bias, precision
 def mi_lstm_unroll(c0, h0, wx, u, alpha, beta1, beta2, bias, precision, squash, kernel=False):
     """Same as ``mi_lstm_unroll_reference``, with a hand-written backward pass.
 
-    The backward runs only what is sequential inside the loop (one fused elementwise op and
-    one (dpre * m) @ U^T GEMM per step); the gradients of U, alpha, beta1, beta2, bias and W x are
-    then one GEMM / one fused reduction over all steps, instead of a few small kernels per step
-    (autodiff of the unrolled loop). Fewer, larger kernels on GPU. ``kernel``: run the two
+    The backward runs only what is sequential inside the loop: per step a few products (one
+    fused op, no transcendentals: the gates' derivatives come from one fusion over all steps
+    before it, ``_bwd_coefficients``) and one GEMM by U^T. The gradients of U, alpha, beta1,
+    beta2, bias and W x are then one GEMM / one fused reduction over all steps, instead of a few
+    small kernels per step (autodiff of the unrolled loop). Fewer, shorter kernels on the chain. ``kernel``: run the two
     sequential loops (forward, and the backward's) as one fused Pallas kernel each
     (``gcgjax.fused.lstm_forward/lstm_backward``): one launch instead of ~2 per step.
     """

@@ -209,7 +209,7 @@ def _gate_minor(x: jax.Array) -> jax.Array:
 # Both kernels read their loop-invariant operands (U, the gate vectors) once, before the loop, and
 # store only the recurrence's own results (h, c; dc, dh): everything else is computed outside, for
 # all steps at once. Triton moves each tile loaded or stored inside the loop between layouts through
-# shared memory, two barriers each: that, not the products, is what a step costs here.
+# shared memory, two barriers each (from the PTX: 84 barriers a forward step before, 16 now).
 
 def _lstm_fwd_kernel(c0_ref, h0_ref, wx_ref, ug_ref, al_ref, be1_ref, be2_ref, bias_ref,
                      hs_ref, cs_ref, *, steps, squash, forget_bias, tf32):

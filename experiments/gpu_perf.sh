@@ -224,7 +224,7 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
   # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change)
   for p in experiments/candidates/*.patch; do
     local name dir extra=""
-    name=$(basename "$p" .patch); dir="/tmp/cand_$name"
+    name=$(basename "$p" .patch); dir="$PWD/runs/cand_$name"
     rm -rf "$dir"; mkdir -p "$dir"; tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$dir"
     (cd "$dir" && { git apply "$p" 2>/dev/null || patch -s -p1 < "$p"; }) \
       || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }

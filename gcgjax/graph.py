@@ -171,6 +171,11 @@ def _rows(x, lead):
     return x.reshape(x.shape[:lead] + (-1, x.shape[-1]))
 
 
+def _h_before(h0, hs):
+    """The hidden state each step starts from: h0, then hs[:-1] ([T, ..., u])."""
+    return jnp.concatenate([h0[None], hs[:-1]], axis=0)
+
+
 def _unroll_fwd(c0, h0, wx, u, alpha, beta1, beta2, bias, precision, squash, kernel):
     if kernel:
         hs, cs = fused.lstm_forward(
@@ -180,8 +185,7 @@ def _unroll_fwd(c0, h0, wx, u, alpha, beta1, beta2, bias, precision, squash, ker
         hs, cs = back(hs), back(cs)
         # U h and the gate inputs again, for all steps at once: one GEMM and one fusion here cost
         # less than the kernel storing them step by step.
-        hprev = jnp.concatenate([h0[None], hs[:-1]], axis=0)
-        uhs = jnp.einsum("t...u,ug->t...g", hprev, u, precision=precision)
+        uhs = jnp.einsum("t...u,ug->t...g", _h_before(h0, hs), u, precision=precision)
         pre = (alpha * wx + beta1) * uhs + (beta2 * wx + bias)
         ss = jnp.tanh(pre) if squash else pre
         return hs, (h0, hs, cs, ss, uhs, wx, u, alpha, beta1, beta2)
@@ -244,9 +248,8 @@ def _bwd_coefficients(ss, cs, squash):
 def _unroll_grads(h0, hs, uhs, wx, alpha, beta2, mul, dpre, dc_next, dh_next, precision):
     """The backward's products over all steps, from dpre f32[T, ..., 4u] (d loss / d pre)."""
     duh = dpre * mul
-    hprev = jnp.concatenate([h0[None], hs[:-1]], axis=0)
     axes = tuple(range(dpre.ndim - 1))
-    du = jnp.einsum("t...u,t...g->ug", hprev, duh, precision=precision)
+    du = jnp.einsum("t...u,t...g->ug", _h_before(h0, hs), duh, precision=precision)
     dwx = dpre * (alpha * uhs + beta2)
     dalpha = jnp.sum(dpre * wx * uhs, axis=axes)
     dbeta1 = jnp.sum(dpre * uhs, axis=axes)

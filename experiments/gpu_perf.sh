@@ -3,8 +3,10 @@
 #   bash experiments/gpu_perf.sh next                     # this tree against .base, each of
 #                                                         # experiments/candidates, eval-plan stream
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone
-#   bash experiments/gpu_perf.sh fin2; fin3; fin4 [MIN]   # the profile at 64 seeds and seeds
-#                                                         # (ours, dql); the packed grid; the CLI run
+#   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
+#                                                         # seeds, dql at 1 and 8
+#   bash experiments/gpu_perf.sh packed_dql               # the packed grid group; dql at 3 16 64
+#   bash experiments/gpu_perf.sh cli_dql [MIN]            # the CLI 3-seed run; dql at 32 128
 #   bash experiments/gpu_perf.sh prof                     # profiles of the default, 3 and 64 seeds
 #   bash experiments/gpu_perf.sh check                    # the planner options' agreement (bf16)
 #   bash experiments/gpu_perf.sh ep                       # the eval car's plan apart / on a stream
@@ -18,7 +20,7 @@
 #                                                         # (TRAIN_FLAGS="..." adds CLI flags)
 #   bash experiments/gpu_perf.sh compare [MINUTES]        # ours and dql, cluttered lifelong, 3 seeds
 # (Older phases, whose rows are in experiments/results/README.md, are in the history before
-# this file's 2026-12-17 cleanup.)
+# this file's 2026-12-17 cleanup; fin2, fin3, fin4 there are prof64_seeds, packed_dql, cli_dql.)
 # Needs .whl/ (../shared/tools/device-wheels.sh tyro tensorboardX docstring-parser typeguard)
 # carried; optional .base/ = a baseline source tree (git archive of the commit to compare against)
 # to time the old code in the same call. Results go to $OUT as they arrive; GPU_COMMIT names the
@@ -144,16 +146,16 @@ if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree
   bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   candidates 80
 fi
-if [ "$phase" = fin2 ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8
+if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8
   profile 64 130
   seeds_table collision_nobootstrap ours 280 "1 8 32 128"
   seeds_table dql dql 150 "1 8"
 fi
-if [ "$phase" = fin3 ]; then  # the packed grid group, then dql at 3 16 64
+if [ "$phase" = packed_dql ]; then  # the packed grid group, then dql at 3 16 64
   packed_grid 330
   seeds_table dql dql 220 "3 16 64"
 fi
-if [ "$phase" = fin4 ]; then  # the CLI's 3-seed paper run for MIN minutes, then dql at 32 128
+if [ "$phase" = cli_dql ]; then  # the CLI's 3-seed paper run for MIN minutes, then dql at 32 128
   cli_run "${2:-3}" collision_nobootstrap
   seeds_table dql dql 200 "32 128"
 fi

@@ -136,10 +136,10 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
 if [ "$phase" = next ]; then  # a session's first call: this tree against .base (put the
   # last timed commit there: the clip's static rows since), the candidate patches, eval-plan stream
   # (most wanted first: a call cut short keeps the rows before)
+  # (--lstm-kernel pallas at HEAD, 3.011 ms on an H200 at 9290534, is left to `cand`'s lstm_*.)
   bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   candidates 70
   if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
-  bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
   bench eps-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan stream
 fi
 if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree

@@ -144,8 +144,9 @@ def main(argv=None) -> None:
           f"along a driven path; each candidate against xla (f32 array ops)")
     for k in names[1:]:
         same, rmin, rmean, lost = agreement(j[k], j["xla"])
+        table = g[k].uses_table(min(32, a.obs) * a.samples * base.horizon)  # 32 frames a call
         print(f"{k:<12} uses kernel {g[k].uses_kernel(a.samples)!s:<5} table "
-              f"{g[k].uses_table()!s:<5} max |out - out_xla| = "
+              f"{table!s:<5} max |out - out_xla| = "
               f"{np.abs(out[k] - out['xla']).max():.3e} (max |out| {np.abs(out['xla']).max():.3f});"
               f" same best sequence {100 * same:.1f}%; J rank correlation min {rmin:.6f} mean "
               f"{rmean:.6f}; J lost by its choice at most {lost:.2e} of J's spread", flush=True)

@@ -52,6 +52,14 @@ def supported(action_dim: int, widths: Sequence[int]) -> bool:
     return action_dim == 1 and num_breaks(widths) <= MAX_BREAKS
 
 
+def pays_off(widths: Sequence[int], num_actions: int) -> bool:
+    """Whether a table beats the direct path for one rollout of ``num_actions`` actions (B x K x H
+    with one set of params): its build runs the branch and W at each piece's midpoint twice (slope
+    and value), the direct path once at every action, so it does fewer products when there are at
+    least twice as many actions as pieces."""
+    return num_actions >= 2 * (num_breaks(widths) + 1)
+
+
 def _layers(action_fc: Mapping) -> list[tuple[jax.Array, jax.Array]]:
     """The (kernel f32[d, w], bias f32[w]) of each Dense layer of the branch, in order."""
     names = sorted(action_fc, key=lambda n: int(n.rsplit("_", 1)[1]))  # Dense_0, Dense_1, ...

@@ -74,12 +74,17 @@ class ModelConfig:
     intermediates (action branch, W x, hidden states) in bf16, products accumulated in f32, the
     LSTM's gate arithmetic and state in f32 (array ops: half the memory traffic; the fused kernel:
     bf16 tensor-core products, everything else on chip in f32), outputs back in f32;
-    "float32" = as the updates. With planner_inputs "table" only U h is bf16 (below). Training is
-    always f32. A speed knob whose agreement with f32 is measured (``experiments/check_fused.py``:
-    same first action, J's rank correlation; only the table's bf16 comes near the bar)."""
-    planner_inputs: Literal["direct", "table"] = "table"
+    "float32" = as the updates. With the table (planner_inputs) only U h is bf16 (below).
+    Training is always f32. A speed knob whose agreement with f32 is measured
+    (``experiments/check_fused.py``: same first action, J's rank correlation; only the table's
+    bf16 comes near the bar)."""
+    planner_inputs: Literal["auto", "direct", "table"] = "auto"
     """How the planner's rollout computes the LSTM inputs W x(a) of its K x H actions: "direct" =
-    the action branch and W as GEMMs over all of them (as the updates); "table" (default) = for
+    the action branch and W as GEMMs over all of them (as the updates); "auto" (default) = the
+    table where one rollout looks up at least twice as many actions as the table has pieces
+    (``action_table.pays_off``: the paper's one car, K=4096 x H=16, against 2,193 pieces), else
+    "direct" (the tiny preset's K=32 x H=16, where building the table costs more than the GEMMs
+    it replaces: 49.5 -> 35.5 ms a step, 4 seeds on 2 CPU cores); "table" = for
     a scalar action the branch + W is a continuous piecewise-affine function of a, tabulated once
     per plan (its kinks in [-1, 1], slope and intercept per piece: ``gcgjax.action_table``), then
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside

@@ -23,13 +23,14 @@ more kernels, but no [H, B, K, 4u] intermediate — maybe better for big K: meas
 recurrence has a hand-written backward (``mi_lstm_unroll``: per step one fused op + one GEMM;
 the weight gradients as one GEMM/reduction over all steps); convolutions are patch extraction +
 one einsum (a batched GEMM under a seed vmap, where a ``lax.conv`` would become a slow grouped
-convolution: 5.7x slower vmapped updates on CPU). With ``planner_inputs="table"`` the planner's
-rollout reads W x of its scalar actions from an exact piecewise-affine table
+convolution: 5.7x slower vmapped updates on CPU). With the action table (``planner_inputs``), the
+planner's rollout reads W x of its scalar actions from an exact piecewise-affine table
 (``gcgjax.action_table``) instead of running the action branch and W over all K*H actions.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from functools import partial
 from typing import Sequence
 
@@ -454,11 +455,14 @@ class Graph:
         return kernel_on(self.cfg.model.planner_kernel) and fused.supported(
             lanes.static(self.cfg), num_sequences)
 
-    def uses_table(self) -> bool:
+    def uses_table(self, num_actions: int) -> bool:
         """Whether ``rollout``'s array ops take the LSTM inputs from ``gcgjax.action_table``
-        (``model.planner_inputs``; where the fused kernel runs, it computes them itself)."""
+        (``model.planner_inputs``; where the fused kernel runs, it computes them itself), for a
+        rollout of ``num_actions`` actions (B x K x H) on one set of params."""
         m = self.cfg.model
-        return m.planner_inputs == "table" and action_table.supported(m.action_dim, m.action_fc)
+        if m.planner_inputs == "direct" or not action_table.supported(m.action_dim, m.action_fc):
+            return False
+        return m.planner_inputs == "table" or action_table.pays_off(m.action_fc, num_actions)
 
     def rollout(self, params: dict, z: jax.Array, actions: jax.Array) -> jax.Array:
         """``predict`` without gradient, for the planner: f32[B, 2u], f32[B, K, H, A] -> f32[B, K, H].
@@ -469,7 +473,7 @@ class Graph:
         bf16 = m.planner_dtype == "bfloat16"
         if not self.uses_kernel(actions.shape[1]):
             table = None
-            if self.uses_table():  # built from the f32 params, also for bf16 planning
+            if self.uses_table(math.prod(actions.shape[:3])):  # from f32 params, also for bf16
                 q = params["params"]
                 table = action_table.build(q["action_fc"], q["lstm"]["W"])
             if not bf16:

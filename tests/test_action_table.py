@@ -93,7 +93,7 @@ def test_rollout_with_the_table_equals_the_direct_path(name):
     table, direct = _cfg(name, "table"), _cfg(name, "direct")
     assert table.model.action_fc == (16, 128)  # the paper's branch
     g = Graph(table)
-    assert g.uses_table() and not Graph(direct).uses_table()
+    assert g.uses_table(2 * 32 * table.horizon) and not Graph(direct).uses_table(10 ** 6)
     params = perturbed_params(table)
     kinks = action_table.build(params["params"]["action_fc"], params["params"]["lstm"]["W"]).breaks
     assert int(jnp.sum(kinks < 1)) > 16  # level-2 kinks inside the range too
@@ -138,9 +138,31 @@ def test_other_action_branches_use_the_direct_path():
     cfg = _cfg("collision_nobootstrap", "table")
     two = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, action_dim=2))
     deep = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, action_fc=(16, 128, 64)))
-    assert Graph(cfg).uses_table()
-    assert not Graph(two).uses_table() and not Graph(deep).uses_table()
+    assert Graph(cfg).uses_table(1)
+    assert not Graph(two).uses_table(10 ** 6) and not Graph(deep).uses_table(10 ** 6)
     assert action_table.num_breaks((16, 128)) == 16 + 17 * 128
+
+
+def test_auto_takes_the_table_where_its_build_costs_less_than_the_gemms():
+    """"auto" (the default): the table for the paper's plan of one car (K=4096, H=16: 65,536
+    actions against 2,193 pieces), the direct path for the tiny preset's (K=32: 512 actions), where
+    the rollout then is the direct one exactly."""
+    full = variants.get("collision_nobootstrap")
+    assert full.model.planner_inputs == "auto"
+    k, h = full.planner.num_samples, full.horizon
+    assert Graph(full).uses_table(k * h) and k * h == 65536
+    pieces = action_table.num_breaks(full.model.action_fc) + 1
+    assert Graph(full).uses_table(2 * pieces) and not Graph(full).uses_table(2 * pieces - 1)
+    tiny = presets.tiny(full)
+    acts = jax.random.uniform(jax.random.key(4), (2, tiny.planner.num_samples, h, 1),
+                              minval=-1, maxval=1)
+    assert not Graph(tiny).uses_table(acts.size)
+    direct = dataclasses.replace(tiny, model=dataclasses.replace(tiny.model,
+                                                                 planner_inputs="direct"))
+    params = perturbed_params(tiny)
+    z = jax.random.normal(jax.random.key(3), (2, 2 * tiny.model.lstm_units))
+    run = lambda cfg: np.asarray(jax.jit(Graph(cfg).rollout)(params, z, acts))
+    np.testing.assert_array_equal(run(tiny), run(direct))
 
 
 @pytest.mark.parametrize("n", [0, 1, 7, 8, 100])

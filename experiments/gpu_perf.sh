@@ -121,8 +121,9 @@ eval_plan_rows() {  # the eval car's plan apart from the training car's (train.e
     --chunk 50 --eval-plan apart stream
 }
 candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
-  # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change)
-  for p in experiments/candidates/*.patch; do
+  # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change); CAND=GLOB: only
+  # the patches it names (CAND='learn_*')
+  for p in experiments/candidates/${CAND:-*}.patch; do
     local name dir extra=""
     name=$(basename "$p" .patch); dir="$PWD/runs/cand_$name"
     rm -rf "$dir"; mkdir -p "$dir"; tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$dir"

@@ -137,14 +137,16 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
 if [ "$phase" = next ]; then  # a session's first call: this tree against .base (put the
   # last timed commit there: the clip's static rows since), the candidate patches, eval-plan stream
   # (most wanted first: a call cut short keeps the rows before)
-  # (--lstm-kernel pallas at HEAD, 3.011 ms on an H200 at 9290534, is left to `cand`'s lstm_*.)
+  # (--lstm-kernel pallas at HEAD, the baseline of the lstm_* patches, is left to `cand`.)
   bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   candidates 70
   if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   bench eps-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan stream
 fi
-if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree
+if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree (and the lstm_*
+  # patches against this tree's Pallas LSTM kernels)
   bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
   candidates 80
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8

@@ -84,7 +84,8 @@ class ModelConfig:
     table where one rollout looks up at least twice as many actions as the table has pieces
     (``action_table.pays_off``: the paper's one car, K=4096 x H=16, against 2,193 pieces), else
     "direct" (the tiny preset's K=32 x H=16, where building the table costs more than the GEMMs
-    it replaces: 49.5 -> 35.5 ms a step, 4 seeds on 2 CPU cores); "table" = for
+    it replaces: 48.9 -> 35.2 ms a step, 4 seeds on 2 CPU cores, ``experiments.profile_step
+    --preset tiny --seeds 4 --env empty_hallway --chunk 50``); "table" = for
     a scalar action the branch + W is a continuous piecewise-affine function of a, tabulated once
     per plan (its kinks in [-1, 1], slope and intercept per piece: ``gcgjax.action_table``), then
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside

@@ -123,10 +123,11 @@ eval_plan_rows() {  # the eval car's plan apart from the training car's (train.e
 }
 candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
   # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change); CAND=GLOB: only
-  # the patches it names (CAND='learn_*')
+  # the patches it names (CAND='learn_*'); NO_LSTM=1: none of the lstm_* patches
   for p in experiments/candidates/${CAND:-*}.patch; do
     local name dir extra=""
     name=$(basename "$p" .patch); dir="$PWD/runs/cand_$name"
+    case "$name" in lstm_*) [ -n "${NO_LSTM:-}" ] && continue;; esac
     rm -rf "$dir"; mkdir -p "$dir"; tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$dir"
     (cd "$dir" && { git apply "$p" 2>/dev/null || patch -s -p1 < "$p"; }) \
       || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }
@@ -138,9 +139,9 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
 if [ "$phase" = next ]; then  # a session's first call: this tree against .base (put the
   # last timed commit there: the clip's static rows since), the candidate patches, eval-plan stream
   # (most wanted first: a call cut short keeps the rows before)
-  # (--lstm-kernel pallas at HEAD, the baseline of the lstm_* patches, is left to `cand`.)
+  # (the lstm_* patches and their baseline, --lstm-kernel pallas at HEAD, are left to `cand`.)
   bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  candidates 70
+  NO_LSTM=1 candidates 70
   if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
   bench eps-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan stream
 fi

@@ -9,6 +9,7 @@
 #                                                         # seeds, dql at 1 and 8
 #   bash experiments/gpu_perf.sh packed_dql               # the packed grid group; dql at 3 16 64
 #   bash experiments/gpu_perf.sh cli_dql [MIN]            # the CLI 3-seed run; dql at 32 128
+#   bash experiments/gpu_perf.sh short [MIN]              # this tree against .base, the CLI run
 #   bash experiments/gpu_perf.sh prof                     # profiles of the default, 3 and 64 seeds
 #   bash experiments/gpu_perf.sh check                    # the planner options' agreement (bf16)
 #   bash experiments/gpu_perf.sh ep                       # the eval car's plan apart / on a stream
@@ -172,6 +173,12 @@ fi
 if [ "$phase" = packed_dql ]; then  # the packed grid group, then dql at 3 16 64
   packed_grid 330
   seeds_table dql dql 220 "3 16 64"
+fi
+if [ "$phase" = short ]; then  # a call on a last few device-minutes: this tree against .base,
+  # then the CLI's 3-seed paper run for MIN minutes
+  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  cli_run "${2:-2}" collision_nobootstrap
 fi
 if [ "$phase" = cli_dql ]; then  # the CLI's 3-seed paper run for MIN minutes, then dql at 32 128
   cli_run "${2:-3}" collision_nobootstrap

@@ -123,6 +123,19 @@ eval_plan_rows() {  # the eval car's plan apart from the training car's (train.e
   bench epc-3 110 "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT" -- --seeds 3 --repeats 3 \
     --chunk 50 --eval-plan apart stream
 }
+copy_tree() {  # copy_tree DIR: this tree (without runs/, .base/, .whl/) copied afresh into DIR
+  rm -rf "$1"; mkdir -p "$1"
+  tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$1"
+}
+apply_patch() {  # apply_patch DIR NAME: experiments/candidates/NAME.patch applied in DIR
+  # (git apply, or patch where DIR is no checkout)
+  (cd "$1" && { git apply "experiments/candidates/$2.patch" 2>/dev/null \
+    || patch -s -p1 < "experiments/candidates/$2.patch"; })
+}
+head_and_base() {  # this tree, then .base (when there), at 3 seeds
+  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+}
 candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
   # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change); CAND=GLOB: only
   # the patches it names (CAND='learn_*'); NO_LSTM=1: none of the lstm_* patches
@@ -130,8 +143,8 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
     local name dir extra=""
     name=$(basename "$p" .patch); dir="$PWD/runs/cand_$name"
     case "$name" in lstm_*) [ -n "${NO_LSTM:-}" ] && continue;; esac
-    rm -rf "$dir"; mkdir -p "$dir"; tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$dir"
-    (cd "$dir" && { git apply "$p" 2>/dev/null || patch -s -p1 < "$p"; }) \
+    copy_tree "$dir"
+    apply_patch "$dir" "$name" \
       || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }
     case "$name" in lstm_*) extra="--lstm-kernel pallas";; esac
     (cd "$dir" && PYTHONPATH="$HOME/site:$dir" bench "cand-$name" "$1" "" -- --seeds 3 --repeats 3 \
@@ -140,10 +153,9 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
 }
 combo() {  # combo TIMEOUT A+B+...: the named candidate patches applied together, timed at 3 seeds
   local dir="$PWD/runs/combo" n
-  rm -rf "$dir"; mkdir -p "$dir"; tar cf - --exclude=./runs --exclude=./.base --exclude=./.whl . | tar xf - -C "$dir"
+  copy_tree "$dir"
   for n in ${2//+/ }; do
-    (cd "$dir" && p="experiments/candidates/$n.patch" \
-      && { git apply "$p" 2>/dev/null || patch -s -p1 < "$p"; }) \
+    apply_patch "$dir" "$n" \
       || { echo "=== combo $2: $n did not apply" | tee -a "$OUT/bench.txt"; return; }
   done
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" bench "combo-$2" "$1" "" -- --seeds 3 --repeats 3 \
@@ -176,8 +188,7 @@ if [ "$phase" = packed_dql ]; then  # the packed grid group, then dql at 3 16 64
 fi
 if [ "$phase" = short ]; then  # a call on a last few device-minutes: this tree against .base,
   # then the CLI's 3-seed paper run for MIN minutes
-  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+  head_and_base
   cli_run "${2:-2}" collision_nobootstrap
 fi
 if [ "$phase" = cli_dql ]; then  # the CLI's 3-seed paper run for MIN minutes, then dql at 32 128

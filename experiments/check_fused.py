@@ -27,6 +27,10 @@ from gcgjax.graph import Graph
 from gcgjax.targets import objective
 
 
+FRAMES_PER_CALL = 32
+"""Frames a rollout call takes: K x H x 4u floats of each at once stay small."""
+
+
 def _frames(n: int) -> jax.Array:
     """n observations from a car driving the cluttered hallway with random steering."""
     env = envs.make("cluttered_hallway", mode="reset")
@@ -134,17 +138,19 @@ def main(argv=None) -> None:
     z = jax.jit(g["xla"].encode)(params, obs)
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, base.horizon, 1),
                               minval=-1, maxval=1)
-    def rollout(name):  # 32 frames a call: K x H x 4u floats of each at once stay small
+    n = FRAMES_PER_CALL
+
+    def rollout(name):
         f = jax.jit(with_tf32_dots(g[name].rollout) if name == "xla_tf32" else g[name].rollout)
-        return np.concatenate([np.asarray(f(params, z[i:i + 32], acts[i:i + 32]))
-                               for i in range(0, a.obs, 32)])
+        return np.concatenate([np.asarray(f(params, z[i:i + n], acts[i:i + n]))
+                               for i in range(0, a.obs, n)])
     out = {k: rollout(k) for k in g}
     j = {k: np.asarray(objective(base, jnp.asarray(o))) for k, o in out.items()}
     print(f"device {jax.devices()[0].device_kind}: K={a.samples} H={base.horizon}, {a.obs} obs "
           f"along a driven path; each candidate against xla (f32 array ops)")
     for k in names[1:]:
         same, rmin, rmean, lost = agreement(j[k], j["xla"])
-        table = g[k].uses_table(min(32, a.obs) * a.samples * base.horizon)  # 32 frames a call
+        table = g[k].uses_table(acts[:n, ..., 0].size)  # the actions of one call
         print(f"{k:<12} uses kernel {g[k].uses_kernel(a.samples)!s:<5} table "
               f"{table!s:<5} max |out - out_xla| = "
               f"{np.abs(out[k] - out['xla']).max():.3e} (max |out| {np.abs(out['xla']).max():.3f});"

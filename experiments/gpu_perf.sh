@@ -4,7 +4,8 @@
 #                                                         # experiments/candidates and three
 #                                                         # together, eval-plan stream
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
-#                                                         # this tree's Pallas LSTM row)
+#                                                         # this tree's Pallas LSTM and
+#                                                         # triton_gemm_any rows)
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
 #                                                         # seeds, dql at 1 and 8
 #   bash experiments/gpu_perf.sh packed_dql               # the packed grid group; dql at 3 16 64
@@ -175,6 +176,9 @@ if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree (
   # patches against this tree's Pallas LSTM kernels)
   bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
   bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
+  # GEMMs as Triton fusions where autotuning finds them faster (the LSTM's small U h products
+  # with their gate epilogue: one kernel a recurrence step instead of two)
+  bench tga-3 70 "--xla_gpu_triton_gemm_any=true" -- --seeds 3 --repeats 3 --chunk 50
   candidates 80
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8

@@ -52,6 +52,10 @@ bench() {  # bench TAG TIMEOUT [XLA_FLAGS] -- args...
     | grep -v -i "import warp\|import mujoco_warp" | tee -a "$OUT/bench.txt"
   echo "=== $tag exit ${PIPESTATUS[0]} (124: timed out)" | tee -a "$OUT/bench.txt"
 }
+row3() {  # row3 TAG TIMEOUT [XLA_FLAGS] [args...]: one bench row at 3 seeds, 3 repeats of 50 steps
+  local tag=$1 to=$2 flags=${3:-}; shift 3
+  bench "$tag" "$to" "$flags" -- --seeds 3 --repeats 3 --chunk 50 "$@"
+}
 check() {  # check TIMEOUT OBS [args...]: planner agreement (and plan times) into check_fused.txt
   local to=$1 obs=$2; shift 2
   timeout "$to" python3 -m experiments.check_fused --seeds 3 --obs "$obs" --repeats 5 "$@" 2>&1 \
@@ -120,9 +124,8 @@ fi
 eval_plan_rows() {  # the eval car's plan apart from the training car's (train.eval_plan), on its
   # own or on a second stream, under the default command buffers and under CUDA graphs built
   # from data dependencies (CONCURRENT), against the default (batched), at 3 seeds
-  bench ep-3 150 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan batched apart stream
-  bench epc-3 110 "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT" -- --seeds 3 --repeats 3 \
-    --chunk 50 --eval-plan apart stream
+  row3 ep-3 150 "" --eval-plan batched apart stream
+  row3 epc-3 110 "--xla_gpu_command_buffer_scheduling_mode=CONCURRENT" --eval-plan apart stream
 }
 copy_tree() {  # copy_tree DIR: this tree (without runs/, .base/, .whl/) copied afresh into DIR
   rm -rf "$1"; mkdir -p "$1"
@@ -133,9 +136,9 @@ apply_patch() {  # apply_patch DIR NAME: experiments/candidates/NAME.patch appli
   (cd "$1" && { git apply "experiments/candidates/$2.patch" 2>/dev/null \
     || patch -s -p1 < "experiments/candidates/$2.patch"; })
 }
-head_and_base() {  # this tree, then .base (when there), at 3 seeds
-  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
+head_row() { row3 head-3 80 ""; }  # this tree at 3 seeds
+base_row() {  # .base (when there) at 3 seeds
+  if [ -d .base ]; then (cd .base && row3 base-3 80 ""); fi
 }
 candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
   # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change); CAND=GLOB: only
@@ -148,8 +151,7 @@ candidates() {  # each experiments/candidates/*.patch applied to a copy of the t
     apply_patch "$dir" "$name" \
       || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }
     case "$name" in lstm_*) extra="--lstm-kernel pallas";; esac
-    (cd "$dir" && PYTHONPATH="$HOME/site:$dir" bench "cand-$name" "$1" "" -- --seeds 3 --repeats 3 \
-      --chunk 50 $extra)
+    (cd "$dir" && PYTHONPATH="$HOME/site:$dir" row3 "cand-$name" "$1" "" $extra)
   done
 }
 combo() {  # combo TIMEOUT A+B+...: the named candidate patches applied together, timed at 3 seeds
@@ -159,26 +161,25 @@ combo() {  # combo TIMEOUT A+B+...: the named candidate patches applied together
     apply_patch "$dir" "$n" \
       || { echo "=== combo $2: $n did not apply" | tee -a "$OUT/bench.txt"; return; }
   done
-  (cd "$dir" && PYTHONPATH="$HOME/site:$dir" bench "combo-$2" "$1" "" -- --seeds 3 --repeats 3 \
-    --chunk 50)
+  (cd "$dir" && PYTHONPATH="$HOME/site:$dir" row3 "combo-$2" "$1" "")
 }
 if [ "$phase" = next ]; then  # a session's first call: this tree against .base (put the
   # last timed commit there: the clip's static rows since), the candidate patches, eval-plan stream
   # (most wanted first: a call cut short keeps the rows before)
   # (the lstm_* patches and their baseline, --lstm-kernel pallas at HEAD, are left to `cand`.)
-  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
+  head_row
   NO_LSTM=1 candidates 70
   combo 70 learn_leaf_adds+learn_gate_sums+logs_packed  # the three that add up (deviceless count)
-  if [ -d .base ]; then (cd .base && bench base-3 80 "" -- --seeds 3 --repeats 3 --chunk 50); fi
-  bench eps-3 80 "" -- --seeds 3 --repeats 3 --chunk 50 --eval-plan stream
+  base_row
+  row3 eps-3 80 "" --eval-plan stream
 fi
 if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree (and the lstm_*
   # patches against this tree's Pallas LSTM kernels)
-  bench head-3 80 "" -- --seeds 3 --repeats 3 --chunk 50
-  bench lstmk-3 70 "" -- --seeds 3 --repeats 3 --chunk 50 --lstm-kernel pallas
-  # GEMMs as Triton fusions where autotuning finds them faster (the LSTM's small U h products
-  # with their gate epilogue: one kernel a recurrence step instead of two)
-  bench tga-3 70 "--xla_gpu_triton_gemm_any=true" -- --seeds 3 --repeats 3 --chunk 50
+  head_row
+  row3 lstmk-3 70 "" --lstm-kernel pallas
+  # any GEMM as a Triton fusion where autotuning finds it faster: this may make the LSTM's small
+  # U h products and their gate epilogue one kernel a recurrence step instead of two
+  row3 tga-3 70 "--xla_gpu_triton_gemm_any=true"
   candidates 80
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8
@@ -192,7 +193,8 @@ if [ "$phase" = packed_dql ]; then  # the packed grid group, then dql at 3 16 64
 fi
 if [ "$phase" = short ]; then  # a call on a last few device-minutes: this tree against .base,
   # then the CLI's 3-seed paper run for MIN minutes
-  head_and_base
+  head_row
+  base_row
   cli_run "${2:-2}" collision_nobootstrap
 fi
 if [ "$phase" = cli_dql ]; then  # the CLI's 3-seed paper run for MIN minutes, then dql at 32 128

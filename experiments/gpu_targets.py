@@ -3,6 +3,8 @@
     dev = gpu_targets.device("h100")       # a jax Device of a GPU topology; no GPU needed
     compiled = jax.jit(f).lower(*gpu_targets.placed(shapes, dev)).compile()
     compiled.as_text()                      # the program an H100 would run: its kernels
+    with gpu_targets.compiling_for(dev):    # the same, with gcgjax's Pallas kernels lowered
+        ...                                 # for that GPU (not interpret mode)
 
 The compiled program is what the card would launch, fusion by fusion, except that GEMM tilings are
 not autotuned (no device to time them on), so it shows how many kernels a step launches and what
@@ -12,9 +14,11 @@ The device descriptions are the cards' published figures (SMs, memory, bandwidth
 """
 from __future__ import annotations
 
+import contextlib
 import os
 
 import jax
+import numpy as np
 
 _COMMON = """
   threads_per_block_limit: 1024
@@ -74,3 +78,15 @@ def placed(tree, dev: jax.Device):
     """Abstract arrays (``jax.ShapeDtypeStruct`` or arrays) of ``tree`` placed on ``dev``."""
     sharding = jax.sharding.SingleDeviceSharding(dev)
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
+
+
+@contextlib.contextmanager
+def compiling_for(dev: jax.Device):
+    """Trace and compile for ``dev`` (from ``device``) as on that GPU: gcgjax's Pallas kernels
+    lower for a GPU (``fused.compiling_for_gpu``), and Pallas' Triton lowering, which asks the
+    default device for its GPU's kind (a CPU here; jax 0.11 then refuses), reads it from an
+    abstract mesh of ``dev``."""
+    from gcgjax import fused
+    mesh = jax.sharding.Mesh(np.array([dev]), ("gpu",)).abstract_mesh
+    with fused.compiling_for_gpu(), jax.sharding.use_abstract_mesh(mesh):
+        yield

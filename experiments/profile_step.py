@@ -40,7 +40,7 @@ import jax
 
 from experiments import gpu_targets
 from experiments.bench_step import EVAL_PLANS, add_model_flags, build, sized, with_model_flags
-from gcgjax import fused, presets, variants
+from gcgjax import presets, variants
 from gcgjax.loop import Trainer, seed_keys
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
@@ -204,7 +204,7 @@ def static_report(cfg, a) -> str:
     tr = Trainer(cfg)
     carry = gpu_targets.placed(jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds))), dev)
     # For a target, Pallas kernels lower for its GPU too (not interpret mode, as on this CPU).
-    with fused.compiling_for_gpu() if a.target else contextlib.nullcontext():
+    with gpu_targets.compiling_for(dev) if a.target else contextlib.nullcontext():
         text = jax.jit(lambda c: tr.run_lanes(c, a.chunk)).lower(carry).compile().as_text()
     if a.dump:
         with open(a.dump, "w") as f:

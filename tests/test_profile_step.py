@@ -134,3 +134,12 @@ def test_compiling_for_a_gpu_without_one_gives_its_kernels_or_names_the_missing_
     x = gpu_targets.placed(jax.ShapeDtypeStruct((256, 256), jnp.float32), dev)
     text = jax.jit(lambda a: jnp.tanh(a @ a)).lower(x).compile().as_text()
     assert "gemm_fusion" in text and "H100" in dev.device_kind
+    # A Pallas kernel compiles as a Triton kernel for that card (jax 0.11 needs the card's kind).
+    from gcgjax import fused
+    n, t, u = 32, 16, 64
+    shapes = [(n, u), (n, u), (t, n, 4 * u), (u, 4 * u)] + [(4 * u,)] * 4
+    args = gpu_targets.placed([jax.ShapeDtypeStruct(s, jnp.float32) for s in shapes], dev)
+    fwd = lambda *a: fused.lstm_forward(*a, squash=True, forget_bias=1.0, tf32=True)
+    with gpu_targets.compiling_for(dev):
+        text = jax.jit(fwd).lower(*args).compile().as_text()
+    assert "_lstm_fwd_kernel" in text

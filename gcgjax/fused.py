@@ -36,7 +36,8 @@ def on_gpu() -> bool:
 @contextlib.contextmanager
 def compiling_for_gpu():
     """Trace the kernels (and ``model.*_kernel="auto"``) as for a GPU, on any machine: for XLA's
-    deviceless compile (``experiments.gpu_targets``), which has no GPU backend to ask."""
+    deviceless compile, which has no GPU backend to ask. ``experiments.gpu_targets.compiling_for``
+    enters this and also gives Pallas' Triton lowering the target card (jax 0.11 needs it)."""
     global _FOR_GPU
     old, _FOR_GPU = _FOR_GPU, True
     try:

@@ -144,11 +144,10 @@ base_row() {  # .base (when there) at 3 seeds
 }
 candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
   # seeds (lstm_* patches with --lstm-kernel pallas, the kernels they change); CAND=GLOB: only
-  # the patches it names (CAND='learn_*'); NO_LSTM=1: none of the lstm_* patches
+  # the patches it names (CAND='learn_*')
   for p in experiments/candidates/${CAND:-*}.patch; do
     local name dir extra=""
     name=$(basename "$p" .patch); dir="$PWD/runs/cand_$name"
-    case "$name" in lstm_*) [ -n "${NO_LSTM:-}" ] && continue;; esac
     copy_tree "$dir"
     apply_patch "$dir" "$name" \
       || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }

@@ -8,6 +8,8 @@ import fnmatch
 import tomllib
 from pathlib import Path
 
+from envs.world import BUILTIN_FILES
+
 ROOT = Path(__file__).resolve().parents[1]
 TOP = ("gcgjax", "envs", "experiments")  # the importable top-level folders (the brief's layout)
 
@@ -34,6 +36,6 @@ def test_every_folder_of_modules_is_a_listed_package():
 def test_every_world_file_matches_the_package_data_globs():
     globs = _setuptools()["package-data"]["envs.assets"]
     worlds = sorted(p.name for p in (ROOT / "envs" / "assets").iterdir() if p.is_file())
-    assert {"car.xml", "hallway_empty.xml", "hallway_cluttered.xml"} <= set(worlds)
+    assert {"car.xml", *BUILTIN_FILES.values()} <= set(worlds)  # the files the env code opens
     missed = [w for w in worlds if not any(fnmatch.fnmatch(w, g) for g in globs)]
     assert not missed, f"not shipped by package-data {globs}: {missed}"

@@ -3,6 +3,12 @@
 Every compiled program is cached, however quick its compile (JAX's default keeps only those over
 1 s): the suite compiles hundreds of small programs, and a warm run then pays only for tracing.
 Subprocesses (the CLI tests, Ray workers) inherit these variables and share the cache.
+
+XLA's CPU backend runs LLVM at optimisation level 1, not its default 2: most tests compile far
+more than they compute, and level 1 compiles quicker while the GEMMs (library calls) run as fast.
+Measured on a 2-core host, cold cache: the eval_every loop test 203 s -> 142 s, the learning test
+202 s -> 161 s (level 0: 114 s and 427 s). Rounding may differ from level 2's; no test compares
+against numbers computed elsewhere.
 """
 import os
 import tempfile
@@ -14,6 +20,9 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(tempfile.gettempdir()) / "gcgjax-test-xla-cache"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=1").strip()
 
 
 def _rank(item) -> int:

@@ -32,8 +32,8 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_sharded_seeds_equal_unsharded():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu")
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     r = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env,
                        timeout=600)
     assert r.returncode == 0 and "SHARDED_OK" in r.stdout, r.stderr[-4000:]

@@ -5,10 +5,10 @@ Every compiled program is cached, however quick its compile (JAX's default keeps
 Subprocesses (the CLI tests, Ray workers) inherit these variables and share the cache.
 
 XLA's CPU backend runs LLVM at optimisation level 1, not its default 2: most tests compile far
-more than they compute, and level 1 compiles quicker while the GEMMs (library calls) run as fast.
-Measured on a 2-core host, cold cache: the eval_every loop test 203 s -> 142 s, the learning test
-202 s -> 161 s (level 0: 114 s and 427 s). Rounding may differ from level 2's; no test compares
-against numbers computed elsewhere.
+more than they compute, and level 1 compiles quicker without slowing the arithmetic. Measured on a
+2-core host, cold cache: the eval_every loop test 203 s -> 142 s, the learning test's run 202 s ->
+161 s (level 0: 114 s and 427 s); experiments/results/README.md, 2026-12-19. Rounding may differ
+from level 2's; no test compares against numbers computed in another process without the flag.
 """
 import os
 import tempfile

@@ -18,9 +18,13 @@ from gcgjax.fleet.outbox import Outbox  # noqa: E402
 from gcgjax.fleet.protocol import Chunk  # noqa: E402
 
 CHUNK = 8
-# The tests on the local Ray cluster run on one pytest-xdist worker, one at a time (with
-# tests/test_sweep_ray.py): each starts processes that need the CPUs it asked Ray for.
-ON_RAY = pytest.mark.xdist_group("ray")
+
+
+def ON_RAY(test):
+    """The tests on the local Ray cluster run on one pytest-xdist worker, one at a time (with
+    tests/test_sweep_ray.py): each starts processes that need the CPUs it asked Ray for. They
+    run end to end, so they are also marked slow (``-m 'not slow'`` skips them)."""
+    return pytest.mark.slow(pytest.mark.xdist_group("ray")(test))
 
 
 def _small():

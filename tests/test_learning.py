@@ -7,9 +7,12 @@ import dataclasses
 
 import jax
 import numpy as np
+import pytest
 
 from gcgjax import presets, variants
 from gcgjax.driver import Runner
+
+pytestmark = pytest.mark.slow  # two 1,500-step runs of four seeds (about 2 minutes on 2 cores)
 
 STEPS, CHUNK, SEEDS = 1500, 750, [0, 1, 2, 3]
 

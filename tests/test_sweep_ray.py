@@ -5,7 +5,8 @@ import csv
 import pytest
 
 ray = pytest.importorskip("ray")
-pytestmark = pytest.mark.xdist_group("ray")  # with tests/test_fleet.py's Ray tests: one worker
+pytestmark = [pytest.mark.xdist_group("ray"),  # with tests/test_fleet.py's Ray tests: one worker
+              pytest.mark.slow]
 
 from experiments import sweep  # noqa: E402
 

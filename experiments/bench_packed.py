@@ -18,7 +18,7 @@ import time
 import jax
 import numpy as np
 
-from gcgjax import lanes, presets, variants
+from gcgjax import compile_options, lanes, presets, variants
 from gcgjax.loop import Trainer, seed_keys
 from experiments.bench_step import sized
 
@@ -33,7 +33,7 @@ def measure(cfgs, seeds: int, chunk: int, repeats: int) -> dict:
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(list(range(seeds)) * len(cfgs)))
     fn = jax.jit(lambda c, v: tr.run_lanes(c, chunk, v), donate_argnums=0)
     t0 = time.perf_counter()
-    compiled = fn.lower(carry, values).compile()
+    compiled = fn.lower(carry, values).compile(compile_options.for_run(cfgs[0]) or None)
     t_compile = time.perf_counter() - t0
     carry, logs = compiled(carry, values)  # fills the replay; then skip the learning-starts phase
     carry = carry._replace(step=carry.step + cfgs[0].train.learning_starts)

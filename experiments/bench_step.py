@@ -27,7 +27,7 @@ import typing
 import jax
 import numpy as np
 
-from gcgjax import presets, variants
+from gcgjax import compile_options, presets, variants
 from gcgjax.config import ModelConfig, TrainConfig
 from gcgjax.loop import Trainer, seed_keys
 
@@ -51,6 +51,9 @@ MODEL_FLAGS = {n: _choices(ModelConfig, n) for n in
 EVAL_PLANS = _choices(TrainConfig, "eval_plan")
 """``train.eval_plan``'s choices (``--eval-plan``)."""
 
+CUDA_GRAPHS = _choices(TrainConfig, "cuda_graphs")
+"""``train.cuda_graphs``' choices (``--cuda-graphs``)."""
+
 
 def add_model_flags(p: argparse.ArgumentParser) -> None:
     for name, choices in MODEL_FLAGS.items():
@@ -73,7 +76,7 @@ def build(cfg, seeds: int, chunk: int, learn: bool = True):
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
     fn = jax.jit(lambda c: tr.run_lanes(c, chunk), donate_argnums=0)
     t0 = time.perf_counter()
-    compiled = fn.lower(carry).compile()
+    compiled = fn.lower(carry).compile(compile_options.for_run(cfg) or None)
     t_compile = time.perf_counter() - t0
     carry, _ = compiled(carry)  # one chunk: fills the replay so updates sample real windows
     carry = carry._replace(step=carry.step + cfg.train.learning_starts)
@@ -118,6 +121,8 @@ def main(argv=None) -> None:
                    help="the eval car drives one step in M (train.eval_every; 1: every step)")
     p.add_argument("--eval-plan", nargs="+", default=["batched"], choices=EVAL_PLANS,
                    help="how the eval car's plan is launched (train.eval_plan)")
+    p.add_argument("--cuda-graphs", default=TrainConfig.cuda_graphs, choices=CUDA_GRAPHS,
+                   help="how XLA orders a CUDA graph's kernels (train.cuda_graphs)")
     add_model_flags(p)
     p.add_argument("--chunk", type=int, default=100)
     p.add_argument("--repeats", type=int, default=5)
@@ -134,13 +139,14 @@ def main(argv=None) -> None:
           f"{'±':>7} {'steps/s/seed':>13} {'step-seeds/s':>13} {'compile s':>10}", flush=True)
     for s, u, k, m, ep in itertools.product(a.seeds, a.updates, a.samples, a.eval_every,
                                             a.eval_plan):
-        t = dataclasses.replace(base.train, eval_every=m, eval_plan=ep,
+        t = dataclasses.replace(base.train, eval_every=m, eval_plan=ep, cuda_graphs=a.cuda_graphs,
                                 **({"updates_per_step": u} if u else {}))
         cfg = dataclasses.replace(base, train=t)
         if k is not None:
             cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, num_samples=k))
         r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
         r.update(tag=a.tag, device=dev.device_kind, variant=a.variant, eval_every=m, eval_plan=ep,
+                 cuda_graphs=a.cuda_graphs, compile_options=compile_options.for_run(cfg),
                  **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})
         print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {m:>5} {ep:>9} {r['step_ms']:>9.3f} "
               f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "

@@ -64,11 +64,13 @@ class ModelConfig:
     2.38 vs 1.68 ms for 6 plans; experiments/results/README.md); with planner_dtype bfloat16 it is
     the fastest planner measured (1.30 ms) but misses the agreement bar: 100% same best sequence
     on 32 frames (H100), 96.1% on 256 (CPU, interpreted)."""
-    lstm_kernel: Literal["auto", "pallas", "xla"] = "xla"
+    lstm_kernel: Literal["auto", "pallas", "xla"] = "auto"
     """How the update runs the MI-LSTM unroll's two sequential loops (forward; the backward's):
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),
-    "auto" = pallas on a GPU. Same function, rounding aside. Default xla: at batch 32 the kernels
-    are slower (H100, 3 seeds: 4.20 vs 3.61 ms a step; one SM runs each 16-step chain)."""
+    "auto" (default) = pallas on a GPU, else xla. Same function, rounding aside. With 16 windows
+    a program and each step's loads issued a step ahead, the kernels are faster than the array
+    ops at 3 seeds (H200, e6b341f: 2.77 vs 2.90 ms a step; 2.35 vs 2.56 with
+    ``train.cuda_graphs`` "concurrent"); before that they were slower (H100: 4.20 vs 3.61 ms)."""
     planner_dtype: Literal["float32", "bfloat16"] = "float32"
     """The planner's rollout arithmetic: "bfloat16" = the graph's weights and the big K x H
     intermediates (action branch, W x, hidden states) in bf16, products accumulated in f32, the
@@ -207,6 +209,13 @@ class TrainConfig:
     --static`` counts what runs between the stream call's start and done: 0 with jaxlib 0.10.2 and
     0.11.2, also under ``--xla_gpu_experimental_stream_annotation`` or the latency-hiding
     scheduler's flag) and not yet timed on a GPU. With ``cars`` > 1 the calls are apart anyway."""
+    cuda_graphs: Literal["concurrent", "xla"] = "concurrent"
+    """How XLA orders the kernels of the CUDA graphs it builds for a compiled chunk (GPU only;
+    ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
+    kernels may run at once (the eval car's plan beside the training car's, weight gradients
+    beside the recurrence); "xla" = XLA's default. The same kernels either way; a speed knob
+    (H200, e6b341f, 3 seeds: 2.56 vs 2.90 ms a step). An
+    ``--xla_gpu_command_buffer_scheduling_mode`` in ``XLA_FLAGS`` wins over it."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""
     chunk_steps: int = 500

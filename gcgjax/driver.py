@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcgjax import lanes, sharding
+from gcgjax import compile_options, lanes, sharding
 from gcgjax.logs import ProgressLog
 from gcgjax.loop import Trainer, seed_keys
 from gcgjax.planner import schedule
@@ -89,7 +89,7 @@ class Runner:
 
         fn = jax.jit(chunk, in_shardings=self.sharding, out_shardings=self.sharding,
                      donate_argnums=0)
-        return fn.lower(spec).compile()
+        return fn.lower(spec).compile(compile_options.for_run(self.cfg) or None)
 
     @staticmethod
     def _spec(carry):

@@ -191,7 +191,9 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
 # launches an update. These two kernels run the whole chain on chip, one launch each; the
 # products over all steps (weight gradients, W x) stay big GEMMs outside (graph.mi_lstm_unroll).
 
-ROWS = 32        # windows per LSTM program
+# 16 windows a program, each step's loads issued a step ahead: 2.77 ms a 3-seed step against
+# 2.98 at 32 windows loading in the step (H200, e6b341f, experiments/results/README.md).
+ROWS = 16        # windows per LSTM program
 LSTM_WARPS = 8   # warps per LSTM program (at 4 the forward spills registers: ptxas -v, sm_90a)
 
 
@@ -220,22 +222,24 @@ def _lstm_fwd_kernel(c0_ref, h0_ref, wx_ref, ug_ref, al_ref, be1_ref, be2_ref, b
     vec = lambda r: [r[g][None, :] for g in range(4)]
     al, be1, be2, bias = vec(al_ref), vec(be1_ref), vec(be2_ref), vec(bias_ref)
     cs_ref[0] = c0_ref[...]
+    load_wx = lambda t: [wx_ref[t, g] for g in range(4)]
 
-    def step(t, ch):
-        c, h = ch
+    def step(t, carry):
+        c, h, wx = carry
+        # read next step, so its wait is off the chain (the last step's clamped load is unused)
+        wx_next = load_wx(jnp.minimum(t + 1, steps - 1))
         gates = []
         for g in range(4):
-            wx = wx_ref[t, g]
-            pre = (al[g] * wx + be1[g]) * dot(h, ug[g]) + be2[g] * wx + bias[g]
+            pre = (al[g] * wx[g] + be1[g]) * dot(h, ug[g]) + be2[g] * wx[g] + bias[g]
             gates.append(jnp.tanh(pre) if squash else pre)
         i, f, gg, o = gates
         c = jax.nn.sigmoid(f + forget_bias) * c + jax.nn.sigmoid(i) * jnp.tanh(gg)
         h = jax.nn.sigmoid(o) * jnp.tanh(c)
         hs_ref[t] = h
         cs_ref[t + 1] = c
-        return c, h
+        return c, h, wx_next
 
-    jax.lax.fori_loop(0, steps, step, (c0_ref[...], h0_ref[...]))
+    jax.lax.fori_loop(0, steps, step, (c0_ref[...], h0_ref[...], load_wx(0)))
 
 
 def _lstm_bwd_kernel(dhs_ref, a_ref, km_ref, f_ref, ut_ref, dc_ref, dh_ref, dc0_ref, dh0_ref, *,
@@ -243,21 +247,23 @@ def _lstm_bwd_kernel(dhs_ref, a_ref, km_ref, f_ref, ut_ref, dc_ref, dh_ref, dc0_
     dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32,
                             precision=None if tf32 else jax.lax.Precision.HIGHEST)
     ut = [ut_ref[g] for g in range(4)]
+    load = lambda t: (dhs_ref[t], a_ref[t], [km_ref[t, g] for g in range(4)], f_ref[t])
 
     def step(j, carry):
-        dh_next, dc_next = carry
+        dh_next, dc_next, (dhs, a, km, f) = carry
         t = steps - 1 - j
-        dh = dhs_ref[t] + dh_next
-        dc = dc_next + dh * a_ref[t]
+        factors_next = load(jnp.maximum(t - 1, 0))  # read next step, as in the forward
+        dh = dhs + dh_next
+        dc = dc_next + dh * a
         dc_ref[t] = dc
         dh_ref[t] = dh
-        dh_prev = dot(dh * km_ref[t, 3], ut[3])
+        dh_prev = dot(dh * km[3], ut[3])
         for g in range(3):  # i, f, g: their pre-activations' gradients are dc times a factor
-            dh_prev = dh_prev + dot(dc * km_ref[t, g], ut[g])
-        return dh_prev, dc * f_ref[t]
+            dh_prev = dh_prev + dot(dc * km[g], ut[g])
+        return dh_prev, dc * f, factors_next
 
     zero = jnp.zeros(dc0_ref.shape, jnp.float32)
-    dh0, dc0 = jax.lax.fori_loop(0, steps, step, (zero, zero))
+    dh0, dc0, _ = jax.lax.fori_loop(0, steps, step, (zero, zero, load(steps - 1)))
     dc0_ref[...] = dc0
     dh0_ref[...] = dh0
 

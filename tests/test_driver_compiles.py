@@ -2,7 +2,7 @@
 call, for an early rate, then the full chunk)."""
 import pytest
 
-from gcgjax import driver
+from gcgjax import driver, fused
 from gcgjax.train import main
 
 
@@ -17,6 +17,7 @@ def test_chunk_lengths_compiled(tmp_path, monkeypatch, backend, lengths):
 
     monkeypatch.setattr(driver.Runner, "_compile", spy)
     monkeypatch.setattr(driver.jax, "default_backend", lambda: backend)
+    monkeypatch.setattr(fused, "on_gpu", lambda: False)  # the kernels still compile for this CPU
     code = main(["--variant=collision_nobootstrap", "--preset=tiny", "--seeds=1",
                  "--total-steps=100", "--train.chunk-steps=50", "--no-progress",
                  f"--out={tmp_path / 'run'}"])

@@ -1,0 +1,26 @@
+"""XLA options for compiling a run's chunk programs: none off a GPU (so CPU programs, and their
+cached compiles, stay as they were).
+
+On a GPU, ``train.cuda_graphs`` = "concurrent" sets XLA's command-buffer scheduling mode to
+CONCURRENT: each CUDA graph's kernels are ordered by their data dependencies only, so kernels that
+do not depend on each other may run at once. The kernels are the same; only their overlap changes.
+"""
+from __future__ import annotations
+
+import os
+
+from gcgjax import fused
+
+SCHEDULING = "xla_gpu_command_buffer_scheduling_mode"
+_MODES = {"concurrent": "CONCURRENT", "xla": None}
+
+
+def for_run(cfg) -> dict[str, str]:
+    """The compiler options of ``cfg``'s chunk programs ({} = XLA's defaults), for
+    ``jax.stages.Lowered.compile(compiler_options=...)``."""
+    mode = _MODES[cfg.train.cuda_graphs]
+    if mode is None or not fused.on_gpu():
+        return {}
+    if SCHEDULING in os.environ.get("XLA_FLAGS", ""):  # set by hand for this process: it wins
+        return {}
+    return {SCHEDULING: mode}

@@ -106,12 +106,18 @@ def measure(cfg, seeds: int, chunk: int, repeats: int, trace: str | None = None,
                 finite=bool(np.isfinite(np.asarray(logs.loss)).all()))
 
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__,
+def parser(doc: str) -> argparse.ArgumentParser:
+    """A benchmark's argument parser, with the config it runs: --variant, --preset, --env."""
+    p = argparse.ArgumentParser(description=doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--variant", default="collision_nobootstrap")
     p.add_argument("--preset", default="full")
     p.add_argument("--env", default="cluttered_hallway")
+    return p
+
+
+def main(argv=None) -> None:
+    p = parser(__doc__)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 3, 8])
     p.add_argument("--updates", type=int, nargs="+", default=[None],
                    help="updates per step (default: the variant's; 0: no update graph)")

@@ -11,7 +11,6 @@ Prints, for the control and for the option, the number of leaves that differ and
 """
 from __future__ import annotations
 
-import argparse
 import json
 
 import jax
@@ -19,7 +18,7 @@ import numpy as np
 
 from gcgjax import compile_options, presets, variants
 from gcgjax.loop import Trainer, seed_keys
-from experiments.bench_step import sized
+from experiments.bench_step import parser, sized
 
 
 def _run(tr: Trainer, carry, chunk: int, options: dict):
@@ -53,11 +52,7 @@ def check(cfg, seeds: int, chunk: int) -> dict:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--variant", default="collision_nobootstrap")
-    p.add_argument("--preset", default="full")
-    p.add_argument("--env", default="cluttered_hallway")
+    p = parser(__doc__)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--chunk", type=int, default=50)
     a = p.parse_args(argv)

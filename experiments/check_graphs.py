@@ -21,9 +21,11 @@ from gcgjax.loop import Trainer, seed_keys
 from experiments.bench_step import parser, sized
 
 
-def _run(tr: Trainer, carry, chunk: int, options: dict):
-    fn = jax.jit(lambda c: tr.run_lanes(c, chunk))  # no donation: the carry is used again
-    return jax.device_get(fn.lower(carry).compile(options or None)(carry))
+def _compiled(tr: Trainer, carry, chunk: int, options: dict):
+    """The chunk compiled with ``options``, returning host arrays (no donation: the carry is
+    used again)."""
+    fn = jax.jit(lambda c: tr.run_lanes(c, chunk)).lower(carry).compile(options or None)
+    return lambda c: jax.device_get(fn(c))
 
 
 def differences(a, b) -> tuple[int, float]:
@@ -43,10 +45,12 @@ def check(cfg, seeds: int, chunk: int) -> dict:
     """Control and option rows for ``cfg`` at ``seeds`` seeds after one chunk of filling."""
     tr = Trainer(cfg)
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
-    carry, _ = _run(tr, carry, chunk, {})  # fills the replay, then skip learning-starts
+    default = _compiled(tr, carry, chunk, {})
+    carry, _ = default(carry)  # fills the replay, then skip learning-starts
     carry = carry._replace(step=carry.step + cfg.train.learning_starts)
     options = compile_options.for_run(cfg)
-    plain, again, with_options = (_run(tr, carry, chunk, o) for o in ({}, {}, options))
+    plain, again = default(carry), default(carry)  # the control: one program run twice
+    with_options = _compiled(tr, carry, chunk, options)(carry)
     return dict(options=options, control=differences(plain, again),
                 option=differences(plain, with_options))
 

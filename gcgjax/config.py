@@ -69,8 +69,8 @@ class ModelConfig:
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),
     "auto" (default) = pallas on a GPU, else xla. Same function, rounding aside. With 16 windows
     a program and each step's loads issued a step ahead, the kernels are faster than the array
-    ops at 3 seeds (H200, e6b341f: 2.77 vs 2.90 ms a step; 2.35 vs 2.56 with
-    ``train.cuda_graphs`` "concurrent"); before that they were slower (H100: 4.20 vs 3.61 ms)."""
+    ops at 3 seeds (H200, e6b341f with the two changes: 2.77 vs 2.90 ms a step; 2.35 vs 2.56
+    with CONCURRENT CUDA graphs); before them, slower (H200: 2.98; H100 earlier: 4.20 vs 3.61)."""
     planner_dtype: Literal["float32", "bfloat16"] = "float32"
     """The planner's rollout arithmetic: "bfloat16" = the graph's weights and the big K x H
     intermediates (action branch, W x, hidden states) in bf16, products accumulated in f32, the
@@ -214,7 +214,8 @@ class TrainConfig:
     ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
     kernels may run at once (the eval car's plan beside the training car's, weight gradients
     beside the recurrence); "xla" = XLA's default. The same kernels either way; a speed knob
-    (H200, e6b341f, 3 seeds: 2.56 vs 2.90 ms a step). An
+    (H200, e6b341f, 3 seeds, the mode set by ``XLA_FLAGS``: 2.56 and 2.59 in two calls vs 2.90
+    ms a step). An
     ``--xla_gpu_command_buffer_scheduling_mode`` in ``XLA_FLAGS`` wins over it."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""

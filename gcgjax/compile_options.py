@@ -1,4 +1,4 @@
-"""XLA options for compiling a run's chunk programs: none off a GPU (so CPU programs, and their
+"""XLA options for compiling a run's programs: none off a GPU (so CPU programs, and their
 cached compiles, stay as they were).
 
 On a GPU, ``train.cuda_graphs`` = "concurrent" sets XLA's command-buffer scheduling mode to
@@ -8,6 +8,8 @@ do not depend on each other may run at once. The kernels are the same; only thei
 from __future__ import annotations
 
 import os
+
+import jax
 
 from gcgjax import fused
 
@@ -24,3 +26,9 @@ def for_run(cfg) -> dict[str, str]:
     if SCHEDULING in os.environ.get("XLA_FLAGS", ""):  # set by hand for this process: it wins
         return {}
     return {SCHEDULING: mode}
+
+
+def jit(cfg, fn, **kwargs):
+    """``jax.jit(fn, **kwargs)`` compiled with ``cfg``'s options (the fleet's and offline's
+    programs, which are jitted, not lowered and compiled by hand like the driver's chunk)."""
+    return jax.jit(fn, compiler_options=for_run(cfg) or None, **kwargs)

@@ -210,8 +210,8 @@ class TrainConfig:
     0.11.2, also under ``--xla_gpu_experimental_stream_annotation`` or the latency-hiding
     scheduler's flag) and not yet timed on a GPU. With ``cars`` > 1 the calls are apart anyway."""
     cuda_graphs: Literal["concurrent", "xla"] = "concurrent"
-    """How XLA orders the kernels of the CUDA graphs it builds for a compiled chunk (GPU only;
-    ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
+    """How XLA orders the kernels of the CUDA graphs it builds for the run's programs (the
+    chunk, the fleet's learner and cars, offline learning; GPU only; ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
     kernels may run at once (the eval car's plan beside the training car's, weight gradients
     beside the recurrence); "xla" = XLA's default. The same kernels either way; a speed knob
     (H200, e6b341f, 3 seeds, the mode set by ``XLA_FLAGS``: 2.56 and 2.59 in two calls vs 2.90

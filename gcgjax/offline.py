@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcgjax import learner
+from gcgjax import compile_options, learner
 from gcgjax.config import Config
 from gcgjax.replay import Replay, ReplayState
 from gcgjax.run_options import split_passthrough
@@ -99,7 +99,7 @@ def make_chunk(cfg: Config, view: Replay, num_updates: int):
 
         return jax.lax.scan(one, state, jax.random.split(key, num_updates))
 
-    return jax.jit(chunk)
+    return compile_options.jit(cfg, chunk)
 
 
 def init_state(cfg: Config, key_seed: int) -> learner.TrainState:

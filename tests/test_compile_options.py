@@ -63,3 +63,33 @@ def test_differences_counts_leaves_and_the_largest_gap():
     b = dict(a, x=np.array([0.0, 0.5, -0.25], np.float32), n=np.array([1, 5], np.int32))
     assert differences(a, b) == (2, 3.0)
     assert differences({"x": np.array([np.nan])}, {"x": np.array([np.nan])}) == (0, 0.0)
+
+
+def test_jit_compiles_with_the_runs_options(monkeypatch):
+    monkeypatch.setattr(compile_options, "for_run", lambda cfg: {"xla_no_such_option": "1"})
+    f = compile_options.jit(_cfg(), lambda x: 2 * x)
+    with pytest.raises(Exception, match="xla_no_such_option"):
+        f(jnp.ones(3))
+    monkeypatch.setattr(compile_options, "for_run", lambda cfg: {})
+    np.testing.assert_array_equal(compile_options.jit(_cfg(), lambda x: 2 * x)(jnp.ones(3)), 2.0)
+
+
+def test_the_fleet_learner_actor_and_offline_jit_with_the_runs_options(monkeypatch):
+    """Their programs go through ``compile_options.jit`` with the run's config."""
+    from gcgjax import offline
+    from gcgjax.fleet.actor import CarCore
+    from gcgjax.fleet.learner import FleetSizes, LearnerCore
+    seen = []
+    real = compile_options.jit
+
+    def jit(cfg, fn, **kw):
+        seen.append((cfg.train.cuda_graphs, getattr(fn, "__name__", "")))
+        return real(cfg, fn, **kw)
+
+    monkeypatch.setattr(compile_options, "jit", jit)
+    cfg = _cfg(cuda_graphs="xla", env="empty_hallway")
+    LearnerCore(cfg, FleetSizes(cars=1, chunk=4, capacity=64), jax.random.key(0))
+    CarCore(cfg, actor_id=0, chunk=4, seed=0)
+    offline.make_chunk(cfg, None, 2)
+    assert seen == [("xla", "_add_chunk"), ("xla", "_run_rounds"), ("xla", "_act_fn"),
+                    ("xla", "chunk")]

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from gcgjax import planner
+from gcgjax import compile_options, planner
 from gcgjax.config import Config
 from gcgjax.fleet import robot as robot_mod
 from gcgjax.fleet.outbox import Outbox
@@ -58,7 +58,7 @@ class CarCore:
         self.first, self.ep_steps, self.ep_distance = True, 0, 0.0
         self.prev_plan = jnp.zeros((1, cfg.horizon, cfg.model.action_dim), jnp.float32)
         self.params, self.version, self.learner_steps, self.steps_since_pull = None, NO_VERSION, 0, 0
-        self._act = jax.jit(self._act_fn)
+        self._act = compile_options.jit(cfg, self._act_fn)
         self.steps = 0
 
     def _act_fn(self, params, obs, key, step, prev_plan):

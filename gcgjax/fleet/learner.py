@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gcgjax import learner
+from gcgjax import compile_options, learner
 from gcgjax.batch import Batch
 from gcgjax.config import Config
 from gcgjax.fleet.protocol import NO_VERSION, Ack, Chunk, Params, Version
@@ -113,8 +113,8 @@ class LearnerCore:
             published=jnp.zeros((), jnp.int32),
             # From the OS, not the key: two runs of one seed are still two runs to a car's outbox.
             run_id=jnp.asarray([secrets.randbits(32), secrets.randbits(32)], jnp.uint32))
-        self._add = jax.jit(self._add_chunk, donate_argnums=0)
-        self._rounds = jax.jit(self._run_rounds, static_argnums=2)
+        self._add = compile_options.jit(cfg, self._add_chunk, donate_argnums=0)
+        self._rounds = compile_options.jit(cfg, self._run_rounds, static_argnums=2)
         self.mngr = None
         self.durable = np.zeros((n,), np.int64)
         if ckpt_dir is not None:

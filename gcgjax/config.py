@@ -214,8 +214,7 @@ class TrainConfig:
     chunk, the fleet's learner and cars, offline learning; GPU only; ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
     kernels may run at once (the eval car's plan beside the training car's, weight gradients
     beside the recurrence); "xla" = XLA's default. The same kernels either way; a speed knob
-    (H200, e6b341f, 3 seeds, the mode set by ``XLA_FLAGS``: 2.56 and 2.59 in two calls vs 2.90
-    ms a step). An
+    (H200, 5d1c447, 3 seeds: 2.40 vs 2.83 ms a step). An
     ``--xla_gpu_command_buffer_scheduling_mode`` in ``XLA_FLAGS`` wins over it."""
     replay_capacity: int = 1_000_000
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""

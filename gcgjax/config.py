@@ -211,7 +211,8 @@ class TrainConfig:
     scheduler's flag) and not yet timed on a GPU. With ``cars`` > 1 the calls are apart anyway."""
     cuda_graphs: Literal["concurrent", "xla"] = "concurrent"
     """How XLA orders the kernels of the CUDA graphs it builds for the run's programs (the
-    chunk, the fleet's learner and cars, offline learning; GPU only; ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
+    chunk, the fleet's learner and cars, offline learning; GPU only;
+    ``gcgjax.compile_options``): "concurrent" = from their data dependencies, so independent
     kernels may run at once (the eval car's plan beside the training car's, weight gradients
     beside the recurrence); "xla" = XLA's default. The same kernels either way; a speed knob
     (H200, 5d1c447, 3 seeds: 2.40 vs 2.83 ms a step). An

@@ -1,5 +1,5 @@
-"""train.cuda_graphs: the compile options it asks for, that XLA takes them, and that the driver
-passes them to the chunk's compile."""
+"""train.cuda_graphs: the compile options it asks for, that XLA takes them, and that the driver's
+chunk, the fleet's learner and cars and offline learning are compiled with them."""
 import dataclasses
 
 import jax
@@ -74,7 +74,7 @@ def test_jit_compiles_with_the_runs_options(monkeypatch):
     np.testing.assert_array_equal(compile_options.jit(_cfg(), lambda x: 2 * x)(jnp.ones(3)), 2.0)
 
 
-def test_the_fleet_learner_actor_and_offline_jit_with_the_runs_options(monkeypatch):
+def test_the_fleet_learner_cars_and_offline_jit_with_the_runs_options(monkeypatch):
     """Their programs go through ``compile_options.jit`` with the run's config."""
     from gcgjax import offline
     from gcgjax.fleet.actor import CarCore

@@ -74,9 +74,9 @@ def build(cfg, seeds: int, chunk: int, learn: bool = True):
     tr = Trainer(cfg)
     tr.learns = tr.learns and learn
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
-    fn = jax.jit(lambda c: tr.run_lanes(c, chunk), donate_argnums=0)
+    fn = compile_options.jit(cfg, lambda c: tr.run_lanes(c, chunk), donate_argnums=0)
     t0 = time.perf_counter()
-    compiled = fn.lower(carry).compile(compile_options.for_run(cfg) or None)
+    compiled = fn.lower(carry).compile()
     t_compile = time.perf_counter() - t0
     carry, _ = compiled(carry)  # one chunk: fills the replay so updates sample real windows
     carry = carry._replace(step=carry.step + cfg.train.learning_starts)

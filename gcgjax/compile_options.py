@@ -18,8 +18,7 @@ _MODES = {"concurrent": "CONCURRENT", "xla": None}
 
 
 def for_run(cfg) -> dict[str, str]:
-    """The compiler options of ``cfg``'s chunk programs ({} = XLA's defaults), for
-    ``jax.stages.Lowered.compile(compiler_options=...)``."""
+    """The compiler options of ``cfg``'s programs ({} = XLA's defaults)."""
     mode = _MODES[cfg.train.cuda_graphs]
     if mode is None or not fused.on_gpu():
         return {}
@@ -29,6 +28,7 @@ def for_run(cfg) -> dict[str, str]:
 
 
 def jit(cfg, fn, **kwargs):
-    """``jax.jit(fn, **kwargs)`` compiled with ``cfg``'s options (the fleet's and offline's
-    programs, which are jitted, not lowered and compiled by hand like the driver's chunk)."""
+    """``jax.jit(fn, **kwargs)`` compiled with ``cfg``'s options, also through ``.lower(...)
+    .compile()``: every program of a run (the driver's chunk, the benches', the fleet's,
+    offline learning's) is built by this."""
     return jax.jit(fn, compiler_options=for_run(cfg) or None, **kwargs)

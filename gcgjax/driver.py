@@ -87,9 +87,9 @@ class Runner:
         def chunk(c):
             return self.trainer.run_lanes(c, num_steps, values)
 
-        fn = jax.jit(chunk, in_shardings=self.sharding, out_shardings=self.sharding,
-                     donate_argnums=0)
-        return fn.lower(spec).compile(compile_options.for_run(self.cfg) or None)
+        fn = compile_options.jit(self.cfg, chunk, in_shardings=self.sharding,
+                                 out_shardings=self.sharding, donate_argnums=0)
+        return fn.lower(spec).compile()
 
     @staticmethod
     def _spec(carry):

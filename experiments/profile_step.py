@@ -14,6 +14,11 @@ on CPU a proxy for how the step splits into launches. (An H100's trace at ac0f0d
 kernels a step: learn 749, plan 76, env 35, replay 7; the same deviceless compile of that commit
 has 932 in the loop body: learn 772, plan 80, env 36, replay 7.)
 
+Both also give the step's longest chain of dependent kernels (``critical_path``): counted in
+kernels by ``--static``, timed by the trace's kernel times in a profile. Where independent
+kernels overlap (CONCURRENT CUDA graphs), it is the least a step can take; the gap to the step's
+measured time is what overlap has not yet won.
+
 Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
 of ``Trainer.step`` (``plan``, ``env``, ``replay``, ``learn``). Prints, per env step: device busy
@@ -136,6 +141,93 @@ def async_overlap(hlo_text: str) -> list[tuple[int, int]]:
     return out
 
 
+_OPERAND = re.compile(r"%([\w.\-]+)")
+_TRIPS = re.compile(r'"known_trip_count":\{"n":"(\d+)"')
+
+
+def _computations(hlo_text: str) -> tuple[dict[str, list[str]], str | None]:
+    """(computation name -> its instruction lines, in the text's definition-before-use order;
+    the entry computation's name)."""
+    out, name, entry = {}, None, None
+    for line in hlo_text.splitlines():
+        if line and not line[0].isspace():
+            name = _computation(line) if line.rstrip().endswith("{") else None
+            if name:
+                out[name] = []
+                entry = name if line.startswith("ENTRY") else entry
+        elif name and _NAME.match(line):
+            out[name].append(line)
+    return out, entry
+
+
+def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None = None
+                  ) -> tuple[float, collections.Counter]:
+    """The longest chain of kernels in ``computation`` that must run one after another (each
+    waits for an operand from the one before): (its length, its length by part).
+
+    Where independent kernels may overlap (CONCURRENT CUDA graphs), this chain, not the sum of
+    all kernels, is the least a step can take. A fusion, dot, copy or custom call (a Pallas
+    kernel, a cuBLAS GEMM) is one kernel; tuples, parameters and the like none; a ``while`` is
+    its condition's and body's chains times its known trip count (once if unknown); a ``call``
+    (also an async ``call-start``) its callee's chain; a ``conditional`` its longest branch's.
+    ``cost``: instruction name -> time of one run (from a profile; a kernel not in it costs 0);
+    without it each kernel costs 1, so the length is a count of kernels."""
+    comps, _ = _computations(hlo_text)
+    memo: dict[str, tuple[float, collections.Counter]] = {}
+
+    def chain(comp: str) -> tuple[float, collections.Counter]:
+        if comp in memo:
+            return memo[comp]
+        memo[comp] = (0, collections.Counter())   # a cycle (none in HLO) ends here
+        best: dict[str, tuple[float, collections.Counter]] = {}
+        for line in comps.get(comp, []):
+            name = _NAME.match(line).group(1)
+            op = m.group(1) if (m := _TOP.match(line)) else "parameter"
+            rhs = line.split("=", 1)[1]
+            deps = [best[n] for n in _OPERAND.findall(rhs) if n in best and n != name]
+            length, parts = max(deps, key=lambda d: d[0], default=(0, collections.Counter()))
+            own = (0, collections.Counter())
+            if op == "while":
+                trips = int(t.group(1)) if (t := _TRIPS.search(line)) else 1
+                n, by = 0, collections.Counter()
+                for key in ("condition", "body"):
+                    if sub := re.search(key + r"=%?([\w.\-]+)", line):
+                        n, by = n + chain(sub.group(1))[0], by + chain(sub.group(1))[1]
+                own = (trips * n, collections.Counter({k: trips * v for k, v in by.items()}))
+            elif op in ("call", "call-start"):
+                callee = re.search(r"to_apply=%?([\w.\-]+)", line)
+                own = chain(callee.group(1)) if callee else own
+            elif op == "conditional":
+                branches = re.search(r"branch_computations=\{([^}]*)\}", line)
+                names = ([b.strip().lstrip("%") for b in branches.group(1).split(",")] if branches
+                         else re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", line))
+                own = max((chain(b) for b in names), key=lambda d: d[0], default=own)
+            elif op not in _NO_KERNEL and op != "call-done":
+                nm = re.search(r'op_name="([^"]*)"', line)
+                c = 1 if cost is None else cost.get(name, 0.0)
+                own = (c, collections.Counter({part_of(nm.group(1)) if nm else "other": c}))
+            best[name] = (length + own[0], parts + own[1])
+        memo[comp] = max(best.values(), key=lambda d: d[0], default=(0, collections.Counter()))
+        return memo[comp]
+
+    return chain(computation)
+
+
+def chain_parts(by: collections.Counter, unit: str) -> str:
+    """"learn 132, plan 55 kernels" from a chain's length by part."""
+    return ", ".join(f"{p} {v:.0f}" for p, v in by.most_common()) + f" {unit}"
+
+
+def step_body(hlo_text: str) -> str | None:
+    """The chunk loop's body (one env step): the entry's ``while`` with the most known trips."""
+    comps, entry = _computations(hlo_text)
+    loops = [(int(t.group(1)) if (t := _TRIPS.search(line)) else 0,
+              re.search(r"body=%?([\w.\-]+)", line).group(1))
+             for line in comps.get(entry, [])
+             if (m := _TOP.match(line)) and m.group(1) == "while"]
+    return max(loops)[1] if loops else None
+
+
 def part_of(op_name: str) -> str:
     """The Alg. 1 part a scope path names (first match in PARTS order of appearance)."""
     best, pos = "other", len(op_name) + 1
@@ -173,15 +265,21 @@ def busy_us(events: list[dict]) -> float:
 
 
 def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
-              top: int = 25) -> str:
+              top: int = 25, hlo_text: str | None = None) -> str:
+    """The trace's device time per env step by part, and its top instructions; with the
+    compiled ``hlo_text``, also the step's longest chain of dependent kernels timed by the trace
+    (``critical_path``)."""
     xs = device_events(trace)
     by_part, by_op, count = collections.Counter(), collections.Counter(), collections.Counter()
+    runs, spent = collections.Counter(), collections.Counter()   # per instruction
     for e in xs:
         op = e["args"]["hlo_op"]
         part = part_of(scopes.get(op, ""))
         by_part[part] += e["dur"]
         by_op[(part, op)] += e["dur"]
         count[part] += 1
+        runs[op] += 1
+        spent[op] += e["dur"]
     span = (max(e["ts"] + e["dur"] for e in xs) - min(e["ts"] for e in xs)) if xs else 0.0
     busy = busy_us(xs)
     lines = [f"per env step ({steps} steps traced): wall {1e6 * wall_s / steps:.1f} µs, device "
@@ -191,6 +289,10 @@ def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
     tot = sum(by_part.values()) or 1.0
     for p, d in by_part.most_common():
         lines.append(f"{p:<12} {d / steps:>9.1f} {100 * d / tot:>5.1f}% {count[p] / steps:>13.1f}")
+    if hlo_text and (body := step_body(hlo_text)):
+        length, by = critical_path(hlo_text, body, {op: spent[op] / runs[op] for op in runs})
+        lines.append(f"longest chain of dependent kernels in a step (the least it can take if "
+                     f"all else ran beside it): {length:.1f} µs; " + chain_parts(by, "µs"))
     lines.append(f"top {top} instructions (µs/step, part, name, scope):")
     for (p, op), d in by_op.most_common(top):
         lines.append(f"  {d / steps:>8.1f}  {p:<11} {op:<40} {scopes.get(op, '')[-90:]}")
@@ -216,6 +318,10 @@ def static_report(cfg, a) -> str:
            f"{cfg.model.planner_dtype}, eval_plan {cfg.train.eval_plan}\n"
            f"kernels per env step (the chunk loop's body): {show(step)}\n"
            f"kernels per chunk call, outside the loop: {show(chunk)}")
+    if body := step_body(text):
+        length, by = critical_path(text, body)
+        out += (f"\nlongest chain of dependent kernels in an env step: {length:.0f} kernels; "
+                + chain_parts(by, "kernels"))
     if overlap := async_overlap(text):
         out += ("\nasync calls that launch kernels (each: its kernels, the caller's kernels "
                 f"scheduled between its start and done; 0 = it runs alone): {overlap}")
@@ -283,7 +389,8 @@ def main(argv=None) -> None:
             f"preset {a.preset}, seeds {a.seeds}, chunk {a.chunk}, planner_kernel "
             f"{cfg.model.planner_kernel}, lstm_kernel {cfg.model.lstm_kernel}, planner_dtype "
             f"{cfg.model.planner_dtype}, planner_inputs {cfg.model.planner_inputs}")
-    text = head + "\n" + summarize(trace, scope_map(compiled.as_text()), a.chunk, wall)
+    hlo = compiled.as_text()
+    text = head + "\n" + summarize(trace, scope_map(hlo), a.chunk, wall, hlo_text=hlo)
     print(text, flush=True)
     if a.out:
         with open(a.out, "w") as f:

@@ -1,8 +1,8 @@
 """The profile summary's bookkeeping (experiments/profile_step.py) on hand-made traces."""
 import re
 
-from experiments.profile_step import (async_overlap, busy_us, main, part_of, scope_map,
-                                      static_counts, summarize)
+from experiments.profile_step import (async_overlap, busy_us, critical_path, main, part_of,
+                                      scope_map, static_counts, step_body, summarize)
 
 
 def test_busy_time_counts_overlapping_kernels_once():
@@ -109,11 +109,86 @@ def test_an_async_calls_kernels_count_and_its_overlap_is_what_runs_between_start
     assert async_overlap(plain.replace("call-start", "call")) == []   # a plain call: none
 
 
+def _chain_hlo() -> str:
+    """A step body whose longest chain is known by hand: x -> a -> c -> d -> (a 4-trip loop of
+    2 env kernels and a 1-kernel condition) -> a conditional (longest branch 3 kernels), beside an
+    independent x -> b -> e of 2 plan kernels."""
+    op = lambda part: 'metadata={op_name="jit(f)/while/body/%s/op"}' % part
+    fusion = lambda name, args, part: f"  %{name} = f32[4] fusion({args}), kind=kLoop, " \
+        f"calls=%fused.1, {op(part)}"
+    return "\n".join([
+        "%fused.1 (p: f32[4]) -> f32[4] {",
+        f"  ROOT %m = f32[4] multiply(%p, %p), {op('learn')}",
+        "}",
+        "%inner.2 (q: f32[4]) -> f32[4] {",
+        "  %q = f32[4] parameter(0)",
+        fusion("k1", "%q", "env"),
+        "  ROOT " + fusion("k2", "%k1", "env").strip(),
+        "}",
+        "%cond.3 (q: f32[4]) -> pred[] {",
+        "  %q = f32[4] parameter(0)",
+        "  ROOT " + fusion("kc", "%q", "env").strip().replace("f32[4]", "pred[]", 1),
+        "}",
+        "%short.4 (q: f32[4]) -> f32[4] {",
+        "  %q = f32[4] parameter(0)",
+        "  ROOT " + fusion("s1", "%q", "learn").strip(),
+        "}",
+        "%long.5 (q: f32[4]) -> f32[4] {",
+        "  %q = f32[4] parameter(0)",
+        fusion("l1", "%q", "learn"),
+        fusion("l2", "%l1", "learn"),
+        "  ROOT " + fusion("l3", "%l2", "learn").strip(),
+        "}",
+        "%body.6 (x: f32[4]) -> (f32[4], f32[4]) {",
+        "  %x = f32[4] parameter(0)",
+        fusion("a", "%x", "learn"),
+        fusion("b", "%x", "plan"),
+        fusion("c", "%a", "learn"),
+        f'  %d = f32[4] custom-call(%c, %x), custom_call_target="__gpu$xla.gpu.triton", '
+        f'{op("learn")}',
+        '  %w = f32[4] while(%d), condition=%cond.3, body=%inner.2, '
+        'backend_config={"known_trip_count":{"n":"4"}}',
+        "  %i = s32[] constant(1)",
+        "  %k = f32[4] conditional(%i, %w, %w), branch_computations={%short.4, %long.5}",
+        fusion("e", "%b", "plan"),
+        "  ROOT %t = (f32[4], f32[4]) tuple(%k, %e)",
+        "}",
+        "ENTRY %main.9 (x: f32[4]) -> (f32[4], f32[4]) {",
+        "  %x = f32[4] parameter(0)",
+        '  ROOT %w = (f32[4], f32[4]) while(%x), condition=%cond.3, body=%body.6, '
+        'backend_config={"known_trip_count":{"n":"50"}}',
+        "}",
+    ])
+
+
+def test_longest_chain_counts_loop_trips_and_the_longest_branch_and_skips_what_runs_beside():
+    hlo = _chain_hlo()
+    assert step_body(hlo) == "body.6"
+    # a, c, d (learn 3); 4 trips of k1, k2 and the condition's kc (env 12); branch l1-l3 (learn 3)
+    length, by = critical_path(hlo, "body.6")
+    assert (length, dict(by)) == (18, {"learn": 6, "env": 12})
+    # Timed: the chain through b and e (50 + 10 µs) outweighs a ... l3 (1 + 1 + 1 + 4 x 5.5 + 0)
+    cost = {"a": 1, "b": 50, "c": 1, "d": 1, "e": 10, "k1": 2, "k2": 3, "kc": 0.5}
+    length, by = critical_path(hlo, "body.6", cost)
+    assert (length, dict(by)) == (60, {"plan": 60})
+    cost["b"] = 5   # now the loop's chain is the longer: 3 + 4 x 5.5 = 25 against 15
+    length, by = critical_path(hlo, "body.6", cost)
+    assert (length, dict(by)) == (25, {"learn": 3, "env": 22})
+
+
 def test_static_count_of_a_compiled_step_has_every_part(capsys):
     main(["--static", "--preset", "tiny", "--seeds", "1", "--chunk", "2"])
-    out = capsys.readouterr().out.split("kernels per chunk call")[0]   # the per-step line
+    full = capsys.readouterr().out
+    out = full.split("kernels per chunk call")[0]   # the per-step line
     counts = dict(re.findall(r"(plan|env|learn|replay) (\d+)", out))
     assert set(counts) >= {"plan", "env", "learn", "replay"} and int(counts["learn"]) > 10
+    # The step's longest chain of dependent kernels is shorter than all its kernels, and both
+    # planning and learning lie on it (the updates need the step's transition).
+    chain = re.search(r"longest chain .*?: (\d+) kernels; (.*) kernels", full)
+    assert chain, full
+    total = int(re.search(r"total (\d+)", out).group(1))
+    parts = dict((p, int(n)) for p, n in re.findall(r"(\w+) (\d+)", chain.group(2)))
+    assert 0 < int(chain.group(1)) < total and parts["learn"] > 0 and parts["plan"] > 0
 
 
 def test_compiling_for_a_gpu_without_one_gives_its_kernels_or_names_the_missing_plugin():

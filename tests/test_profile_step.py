@@ -174,6 +174,16 @@ def test_longest_chain_counts_loop_trips_and_the_longest_branch_and_skips_what_r
     cost["b"] = 5   # now the loop's chain is the longer: 3 + 4 x 5.5 = 25 against 15
     length, by = critical_path(hlo, "body.6", cost)
     assert (length, dict(by)) == (25, {"learn": 3, "env": 22})
+    # A profile's summary times the chain by each kernel's mean time a run (b: 4 and 6 µs).
+    gpu = 1
+    runs = [("b", 4), ("b", 6), ("e", 10), ("a", 1), ("a", 1)]
+    trace = {"traceEvents": [
+        {"ph": "M", "pid": gpu, "name": "process_name", "args": {"name": "/device:GPU:0"}},
+        *({"ph": "X", "pid": gpu, "ts": 100 * i, "dur": d, "name": op, "args": {"hlo_op": op}}
+          for i, (op, d) in enumerate(runs))]}
+    text = summarize(trace, scope_map(hlo), steps=2, wall_s=1e-3, hlo_text=hlo)
+    assert "in a step (the least it can take if all else ran beside it): 15.0 µs; plan 15 µs" \
+        in text
 
 
 def test_static_count_of_a_compiled_step_has_every_part(capsys):

@@ -116,29 +116,20 @@ def _chain_hlo() -> str:
     op = lambda part: 'metadata={op_name="jit(f)/while/body/%s/op"}' % part
     fusion = lambda name, args, part: f"  %{name} = f32[4] fusion({args}), kind=kLoop, " \
         f"calls=%fused.1, {op(part)}"
+
+    def chain(comp, kernels, part, out="f32[4]"):   # a computation: one kernel after another
+        lines = [fusion(k, "%" + prev, part) for prev, k in zip(["q", *kernels], kernels)]
+        lines[-1] = "  ROOT " + lines[-1].strip().replace("f32[4]", out, 1)
+        return [f"%{comp} (q: f32[4]) -> {out} {{", "  %q = f32[4] parameter(0)", *lines, "}"]
+
     return "\n".join([
         "%fused.1 (p: f32[4]) -> f32[4] {",
         f"  ROOT %m = f32[4] multiply(%p, %p), {op('learn')}",
         "}",
-        "%inner.2 (q: f32[4]) -> f32[4] {",
-        "  %q = f32[4] parameter(0)",
-        fusion("k1", "%q", "env"),
-        "  ROOT " + fusion("k2", "%k1", "env").strip(),
-        "}",
-        "%cond.3 (q: f32[4]) -> pred[] {",
-        "  %q = f32[4] parameter(0)",
-        "  ROOT " + fusion("kc", "%q", "env").strip().replace("f32[4]", "pred[]", 1),
-        "}",
-        "%short.4 (q: f32[4]) -> f32[4] {",
-        "  %q = f32[4] parameter(0)",
-        "  ROOT " + fusion("s1", "%q", "learn").strip(),
-        "}",
-        "%long.5 (q: f32[4]) -> f32[4] {",
-        "  %q = f32[4] parameter(0)",
-        fusion("l1", "%q", "learn"),
-        fusion("l2", "%l1", "learn"),
-        "  ROOT " + fusion("l3", "%l2", "learn").strip(),
-        "}",
+        *chain("inner.2", ["k1", "k2"], "env"),
+        *chain("cond.3", ["kc"], "env", out="pred[]"),
+        *chain("short.4", ["s1"], "learn"),
+        *chain("long.5", ["l1", "l2", "l3"], "learn"),
         "%body.6 (x: f32[4]) -> (f32[4], f32[4]) {",
         "  %x = f32[4] parameter(0)",
         fusion("a", "%x", "learn"),

@@ -105,6 +105,20 @@ def static_counts(hlo_text: str, where: str = "all") -> collections.Counter:
 
 
 _NAME = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=")
+_OPERAND = re.compile(r"%([\w.\-]+)")
+_TRIPS = re.compile(r'"known_trip_count":\{"n":"(\d+)"')
+
+
+def _called(line: str, key: str) -> str | None:
+    """The computation an instruction names by ``key`` (body, condition, to_apply), if any."""
+    m = re.search(key + r"=%?([\w.\-]+)", line)
+    return m.group(1) if m else None
+
+
+def _trips(line: str, unknown: int) -> int:
+    """A ``while``'s known trip count (XLA's backend config), else ``unknown``."""
+    m = _TRIPS.search(line)
+    return int(m.group(1)) if m else unknown
 
 
 def async_overlap(hlo_text: str) -> list[tuple[int, int]]:
@@ -128,8 +142,8 @@ def async_overlap(hlo_text: str) -> list[tuple[int, int]]:
         if skip or not m:
             continue
         if m.group(1) == "call-start":
-            callee = re.search(r"to_apply=%?([\w.\-]+)", line)
-            pending[_NAME.match(line).group(1)] = [own[callee.group(1)] if callee else 0, 0]
+            callee = _called(line, "to_apply")
+            pending[_NAME.match(line).group(1)] = [own[callee] if callee else 0, 0]
         elif m.group(1) == "call-done":
             start = re.search(r"call-done\(%?([\w.\-]+)", line).group(1)
             inside, beside = pending.pop(start, (0, 0))
@@ -139,10 +153,6 @@ def async_overlap(hlo_text: str) -> list[tuple[int, int]]:
             for k in pending:
                 pending[k][1] += 1
     return out
-
-
-_OPERAND = re.compile(r"%([\w.\-]+)")
-_TRIPS = re.compile(r'"known_trip_count":\{"n":"(\d+)"')
 
 
 def _computations(hlo_text: str) -> tuple[dict[str, list[str]], str | None]:
@@ -188,15 +198,13 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
             length, parts = max(deps, key=lambda d: d[0], default=(0, collections.Counter()))
             own = (0, collections.Counter())
             if op == "while":
-                trips = int(t.group(1)) if (t := _TRIPS.search(line)) else 1
-                n, by = 0, collections.Counter()
-                for key in ("condition", "body"):
-                    if sub := re.search(key + r"=%?([\w.\-]+)", line):
-                        n, by = n + chain(sub.group(1))[0], by + chain(sub.group(1))[1]
+                trips, n, by = _trips(line, 1), 0, collections.Counter()
+                for sub in filter(None, (_called(line, "condition"), _called(line, "body"))):
+                    sub_n, sub_by = chain(sub)
+                    n, by = n + sub_n, by + sub_by
                 own = (trips * n, collections.Counter({k: trips * v for k, v in by.items()}))
             elif op in ("call", "call-start"):
-                callee = re.search(r"to_apply=%?([\w.\-]+)", line)
-                own = chain(callee.group(1)) if callee else own
+                own = chain(callee) if (callee := _called(line, "to_apply")) else own
             elif op == "conditional":
                 branches = re.search(r"branch_computations=\{([^}]*)\}", line)
                 names = ([b.strip().lstrip("%") for b in branches.group(1).split(",")] if branches
@@ -221,9 +229,7 @@ def chain_parts(by: collections.Counter, unit: str) -> str:
 def step_body(hlo_text: str) -> str | None:
     """The chunk loop's body (one env step): the entry's ``while`` with the most known trips."""
     comps, entry = _computations(hlo_text)
-    loops = [(int(t.group(1)) if (t := _TRIPS.search(line)) else 0,
-              re.search(r"body=%?([\w.\-]+)", line).group(1))
-             for line in comps.get(entry, [])
+    loops = [(_trips(line, 0), _called(line, "body")) for line in comps.get(entry, [])
              if (m := _TOP.match(line)) and m.group(1) == "while"]
     return max(loops)[1] if loops else None
 

@@ -18,6 +18,7 @@ with the range's upper end, which never splits a piece that ``apply`` looks up.
 """
 from __future__ import annotations
 
+import math
 from typing import Mapping, NamedTuple, Sequence
 
 import jax
@@ -130,14 +131,18 @@ def apply(table: Table, a: jax.Array, lo: float = ACTION_RANGE[0],
 
 
 def _count_below(breaks: jax.Array, a: jax.Array, hi: float) -> jax.Array:
-    """How many breaks are < a, i32 of a's shape (= searchsorted side="left": a's piece). A
-    branchless binary search over the breaks padded to 2^k - 1 with hi (never < a): k
-    compare-and-selects with gathers from the small breaks array, elementwise, so XLA may fuse
-    it into its consumer (jnp.searchsorted's general unrolled form does more per step)."""
-    k = max(breaks.shape[0], 1).bit_length()  # 2^k - 1 >= n
-    padded = jnp.concatenate([breaks, jnp.full((2 ** k - 1 - breaks.shape[0],), hi, breaks.dtype)])
-    p = jnp.zeros(a.shape, jnp.int32)
-    for j in reversed(range(k)):  # invariant: padded[p - 1] < a (or p = 0), count < p + 2^(j+1)
-        step = 2 ** j
-        p = jnp.where(padded[p + step - 1] < a, p + step, p)
-    return p
+    """How many breaks are < a, i32 of a's shape (= searchsorted side="left": a's piece), in two
+    levels of sums of compares, with the breaks padded with hi (never < a) into ~sqrt(n) blocks
+    of ~sqrt(n): the blocks whose last break is < a, then the breaks < a in the first block that
+    is not. Two reductions where a binary search is a chain of log2(n) dependent gathers."""
+    n = breaks.shape[0]
+    if n == 0:
+        return jnp.zeros(a.shape, jnp.int32)
+    width = math.isqrt(n - 1) + 1          # ceil(sqrt(n))
+    rows = -(-n // width)
+    padded = jnp.concatenate([breaks, jnp.full((rows * width - n,), hi, breaks.dtype)])
+    blocks = padded.reshape(rows, width)
+    below = lambda x: jnp.sum(x < a[..., None], axis=-1, dtype=jnp.int32)
+    whole = below(blocks[:, -1])            # blocks entirely below a (a prefix: breaks sorted)
+    part = below(blocks[jnp.minimum(whole, rows - 1)])
+    return whole * width + jnp.where(whole < rows, part, 0)

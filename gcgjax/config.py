@@ -199,11 +199,12 @@ class TrainConfig:
     every step). M > 1 plans for it on one step in M only: the same evaluation (whole greedy
     episodes in the reset world, params fixed per episode) at 1/M of its cost, with M times fewer
     episodes per hour of driving. Read by the synchronous loop; the fleet evaluates at its end."""
-    eval_plan: Literal["batched", "apart", "stream"] = "batched"
-    """How the eval car's plan is launched (the same numbers in each; a speed knob): "batched"
-    with the one training car's, as one call vmapped over the two (params, obs) pairs (fewer
-    launches); "apart", its own call, which depends on nothing this step computes before it
-    (its episode's params, its own frame), so it is free to run beside the updates; "stream",
+    eval_plan: Literal["batched", "apart", "stream"] = "apart"
+    """How the eval car's plan is launched (the same numbers in each; a speed knob): "apart" (the
+    default), its own call, which depends on nothing this step computes before it (its episode's
+    params, its own frame), so CONCURRENT CUDA graphs run it beside the updates (H200, 3 seeds:
+    2.08 ms a step against 2.21 batched, 2026-12-21); "batched" with the one training car's, as
+    one call vmapped over the two (params, obs) pairs (fewer launches); "stream",
     apart and on a second GPU stream (``jax.experimental.compute_on("gpu_stream:1")``; as
     "apart" off a GPU). Whether either overlaps is up to XLA's schedule (``profile_step
     --static`` counts what runs between the stream call's start and done: 0 with jaxlib 0.10.2 and

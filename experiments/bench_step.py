@@ -125,8 +125,9 @@ def main(argv=None) -> None:
                    help="planner K (default: the variant's)")
     p.add_argument("--eval-every", type=int, nargs="+", default=[1],
                    help="the eval car drives one step in M (train.eval_every; 1: every step)")
-    p.add_argument("--eval-plan", nargs="+", default=["batched"], choices=EVAL_PLANS,
-                   help="how the eval car's plan is launched (train.eval_plan)")
+    p.add_argument("--eval-plan", nargs="+", default=[None], choices=EVAL_PLANS,
+                   help="how the eval car's plan is launched (train.eval_plan; default: the "
+                        "config's)")
     p.add_argument("--cuda-graphs", default=TrainConfig.cuda_graphs, choices=CUDA_GRAPHS,
                    help="how XLA orders a CUDA graph's kernels (train.cuda_graphs)")
     add_model_flags(p)
@@ -145,6 +146,7 @@ def main(argv=None) -> None:
           f"{'±':>7} {'steps/s/seed':>13} {'step-seeds/s':>13} {'compile s':>10}", flush=True)
     for s, u, k, m, ep in itertools.product(a.seeds, a.updates, a.samples, a.eval_every,
                                             a.eval_plan):
+        ep = ep or base.train.eval_plan
         t = dataclasses.replace(base.train, eval_every=m, eval_plan=ep, cuda_graphs=a.cuda_graphs,
                                 **({"updates_per_step": u} if u else {}))
         cfg = dataclasses.replace(base, train=t)

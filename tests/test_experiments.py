@@ -167,3 +167,23 @@ def test_candidate_patches_still_apply_to_the_tree():
         r = subprocess.run(["git", "apply", "--check", str(p)], cwd=root, capture_output=True,
                            text=True)
         assert r.returncode == 0, f"{p.name}: {r.stderr}"
+
+
+def test_bench_step_times_the_configs_eval_plan_unless_told(monkeypatch, capsys):
+    """bench_step's rows are the defaults' rows: without --eval-plan it times the config's
+    train.eval_plan (a benchmark that kept its own default timed a turned-back option)."""
+    from experiments import bench_step
+    from gcgjax.config import TrainConfig
+    seen = []
+
+    def fake_measure(cfg, seeds, chunk, repeats, trace, learn=True):
+        seen.append(cfg.train.eval_plan)
+        return dict(updates=4, samples=1, step_ms=1.0, spread_ms=0.0, sps_seed=1.0, sps_total=1.0,
+                    compile_s=0.0)
+
+    monkeypatch.setattr(bench_step, "measure", fake_measure)
+    bench_step.main(["--seeds", "1", "--preset", "tiny"])
+    bench_step.main(["--seeds", "1", "--preset", "tiny", "--eval-plan", "batched", "stream"])
+    assert seen == [TrainConfig().eval_plan, "batched", "stream"]
+    assert TrainConfig().eval_plan != "batched"  # else the first row could not tell
+    assert '"eval_plan": "apart"' in capsys.readouterr().out

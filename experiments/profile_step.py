@@ -53,12 +53,37 @@ _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?op_name=\"([^\"]*)\"")
 
 
 def scope_map(hlo_text: str) -> dict[str, str]:
-    """HLO instruction name -> its op_name metadata (fusions: their root's), from compiled text."""
+    """HLO instruction name -> its op_name metadata (fusions: their root's), from compiled text.
+    A fusion with no metadata of its own (XLA leaves some multi-output fusions without) gets the
+    op_name of the last instruction that has one in the computation it calls, its root's first."""
     out = {}
     for line in hlo_text.splitlines():
         m = _INSTR.match(line)
         if m:
             out.setdefault(m.group(1), m.group(2))
+    comps, _ = _computations(hlo_text)
+    for lines in comps.values():
+        for line in lines:
+            n = _NAME.match(line)
+            if n and n.group(1) not in out and (callee := _called(line, "calls")):
+                inner = (m.group(2) for x in reversed(comps.get(callee, []))
+                         if (m := _INSTR.match(x)))
+                if (scope := next(inner, None)) is not None:
+                    out[n.group(1)] = scope
+    return out
+
+
+_SHAPE = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*(.*?)\s[a-z][\w\-]*\(")
+
+
+def shape_map(hlo_text: str) -> dict[str, str]:
+    """HLO instruction name -> its result shape without layouts (``f32[3,16,4096,64]``), to tell
+    apart a profile's kernels that have no scope."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _SHAPE.match(line)
+        if m:
+            out.setdefault(m.group(1), re.sub(r"\{[^}]*\}", "", m.group(2)))
     return out
 
 
@@ -299,9 +324,11 @@ def summarize(trace: dict, scopes: dict[str, str], steps: int, wall_s: float,
         length, by = critical_path(hlo_text, body, {op: spent[op] / runs[op] for op in runs})
         lines.append(f"longest chain of dependent kernels in a step (the least it can take if "
                      f"all else ran beside it): {length:.1f} µs; " + chain_parts(by, "µs"))
-    lines.append(f"top {top} instructions (µs/step, part, name, scope):")
+    shapes = shape_map(hlo_text) if hlo_text else {}
+    lines.append(f"top {top} instructions (µs/step, part, name, shape, scope):")
     for (p, op), d in by_op.most_common(top):
-        lines.append(f"  {d / steps:>8.1f}  {p:<11} {op:<40} {scopes.get(op, '')[-90:]}")
+        lines.append(f"  {d / steps:>8.1f}  {p:<11} {op:<40} {shapes.get(op, '-')[:32]:<32} "
+                     f"{scopes.get(op, '')[-80:]}")
     return "\n".join(lines)
 
 

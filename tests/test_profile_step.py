@@ -2,7 +2,7 @@
 import re
 
 from experiments.profile_step import (async_overlap, busy_us, critical_path, main, part_of,
-                                      scope_map, static_counts, step_body, summarize)
+                                      scope_map, shape_map, static_counts, step_body, summarize)
 
 
 def test_busy_time_counts_overlapping_kernels_once():
@@ -40,6 +40,44 @@ def test_summary_sums_device_kernels_by_part():
     assert "device busy 20.0 µs" in head and "span 25.0 µs" in head and "1 kernels" in head
     rows = {l.split()[0]: float(l.split()[1]) for l in text.splitlines()[2:4]}
     assert rows == {"plan": 15.0, "learn": 5.0}  # the host event is not device time
+
+
+def test_a_fusion_without_metadata_takes_its_computations_scope_and_the_top_list_shows_shapes():
+    """A multi-output fusion that XLA left without op_name (the 64-seed profile's largest kernel
+    had no scope) is read by what it calls, its root first; each top kernel shows its shape."""
+    hlo = "\n".join([
+        "%fused_stack (p0: f32[2,8]) -> (f32[2,8], f32[16]) {",
+        '  %a = f32[16] reshape(%p0), metadata={op_name="jit(f)/while/body/learn/reshape"}',
+        '  %b = f32[2,8] negate(%p0), metadata={op_name="jit(f)/while/body/plan/heads/stack"}',
+        "  ROOT %t = (f32[2,8]{1,0}, f32[16]{0}) tuple(%b, %a)",
+        "}",
+        "%fused_plain (p0: f32[4]) -> f32[4] {",
+        "  ROOT %n = f32[4] negate(%p0)",
+        "}",
+        "ENTRY %main (x: f32[2,8]) -> f32[2,8] {",
+        "  %loop_transpose_fusion = (f32[2,8]{1,0}, f32[16]{0}) fusion(%x), kind=kLoop, "
+        "calls=%fused_stack",
+        "  %fusion.9 = f32[4]{0} fusion(%y), kind=kLoop, calls=%fused_plain",
+        '  ROOT %fusion.2 = f32[2,8]{1,0} fusion(%x), calls=%fused_plain, '
+        'metadata={op_name="jit(f)/while/body/env/own"}',
+        "}",
+    ])
+    scopes = scope_map(hlo)
+    # the last instruction with an op_name, walking back from the root (a tuple without one)
+    assert scopes["loop_transpose_fusion"] == "jit(f)/while/body/plan/heads/stack"
+    assert scopes["fusion.2"] == "jit(f)/while/body/env/own"    # its own metadata wins
+    assert "fusion.9" not in scopes                              # nothing inside has one
+    assert shape_map(hlo)["loop_transpose_fusion"] == "(f32[2,8], f32[16])"
+    assert shape_map(hlo)["fusion.9"] == "f32[4]"
+    gpu = 1
+    trace = {"traceEvents": [
+        {"ph": "M", "pid": gpu, "name": "process_name", "args": {"name": "/device:GPU:0"}},
+        {"ph": "X", "pid": gpu, "ts": 0, "dur": 30, "name": "k",
+         "args": {"hlo_op": "loop_transpose_fusion"}}]}
+    text = summarize(trace, scopes, steps=1, wall_s=1e-4, hlo_text=hlo)
+    assert text.splitlines()[2].split()[0] == "plan"
+    top = [x for x in text.splitlines() if "loop_transpose_fusion" in x][0]
+    assert "(f32[2,8], f32[16])" in top and "plan/heads/stack" in top
 
 
 def test_static_count_skips_what_runs_inside_another_instruction():

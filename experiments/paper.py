@@ -313,7 +313,7 @@ def fig_comparisons(a, b: Budget, extra: list[str], figure: str) -> tuple[list[s
 def fig_design(a, b: Budget, extra: list[str], figure: str = "design"):
     out = Path(a.out) / figure
     settings, cells = a.settings or b.settings, a.cells or b.cells
-    runs, body = [], [f"Thresholds in steps survived (eval_steps); the paper's 750/875 cannot be "
+    runs, body = [], ["Thresholds in steps survived (eval_steps); the paper's 750/875 cannot be "
                       "reached in metres (an episode is at most 500 m). " + plot.CLIP_NOTE, ""]
     verdicts = []
     for s in settings:

@@ -1,6 +1,5 @@
 """envs.make: names, aliases, overrides and their errors."""
 import jax
-import numpy as np
 import pytest
 
 import envs

@@ -175,7 +175,6 @@ def test_increasing_outputs_hold_for_random_params(seed, form):
 
 def test_value_output_is_discounted_q():
     cfg = tiny(output="value", loss="mse", gamma=0.9)
-    g = Graph(cfg)
     p = params_for(1)
     obs, act = inputs()
     q, st = jax.jit(lambda p, o, a: GCGNet(cfg).apply(

@@ -9,6 +9,7 @@
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
 #                                                         # seeds, dql at 1 and 8
+#   bash experiments/gpu_perf.sh table [ours|dql]         # step-seeds/s at 1 3 8 16 32 64 128
 #   bash experiments/gpu_perf.sh packed_dql               # the packed grid group; dql at 3 16 64
 #   bash experiments/gpu_perf.sh cli_dql [MIN]            # the CLI 3-seed run; dql at 32 128
 #   bash experiments/gpu_perf.sh short [MIN]              # this tree against .base, the CLI run
@@ -206,6 +207,11 @@ if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against se
   profile 64 130
   seeds_table collision_nobootstrap ours 280 "1 8 32 128"
   seeds_table dql dql 150 "1 8"
+fi
+if [ "$phase" = table ]; then  # goal 2's table for one variant (ours or dql), all seven counts
+  # (TABLE_SEEDS overrides), one call each
+  v=${2:-ours}; [ "$v" = ours ] && name=collision_nobootstrap || name=$v
+  seeds_table "$name" "$v" 560 "${TABLE_SEEDS:-1 3 8 16 32 64 128}"
 fi
 if [ "$phase" = packed_dql ]; then  # the packed grid group, then dql at 3 16 64
   packed_grid 330

@@ -140,6 +140,7 @@ apply_patch() {  # apply_patch DIR NAME: experiments/candidates/NAME.patch appli
     || patch -s -p1 < "experiments/candidates/$2.patch"; })
 }
 head_row() { row3 head-3 130 ""; }  # this tree at 3 seeds (a cold compile: ~67 s on an H200)
+head64_row() { bench head-64 110 "" -- --seeds 64 --repeats 3 --chunk 50; }  # and at 64
 base_row() {  # .base (when there) at 3 seeds
   if [ -d .base ]; then (cd .base && row3 base-3 130 ""); fi
 }
@@ -148,23 +149,19 @@ graphs_check() {  # graphs_check TIMEOUT: a chunk under CONCURRENT CUDA graphs a
   timeout "$1" python3 -m experiments.check_graphs --seeds 3 --chunk 50 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee -a "$OUT/check_graphs.txt"
 }
-candidates() {  # each experiments/candidates/*.patch applied to a copy of the tree, timed at 3
-  # seeds; CAND=GLOB: only the patches it names (CAND='learn_*')
-  for p in experiments/candidates/${CAND:-*}.patch; do
-    local name dir
-    name=$(basename "$p" .patch); dir="$PWD/runs/cand_$name"
-    copy_tree "$dir"
-    apply_patch "$dir" "$name" \
-      || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; continue; }
-    (cd "$dir" && PYTHONPATH="$HOME/site:$dir" row3 "cand-$name" "$1" "")
-  done
-}
-cand_seeds() {  # cand_seeds NAME TIMEOUT "SEEDS": one candidate patch timed at each seed count
+cand_seeds() {  # cand_seeds NAME TIMEOUT "SEEDS": one candidate patch applied to a copy of the
+  # tree, timed at each seed count
   local dir="$PWD/runs/cand_$1"
   copy_tree "$dir"
   apply_patch "$dir" "$1" || { echo "=== $1: patch did not apply" | tee -a "$OUT/bench.txt"; return; }
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" \
-    bench "cand-$1-seeds" "$2" "" -- --seeds $3 --repeats 3 --chunk 50)
+    bench "cand-$1" "$2" "" -- --seeds $3 --repeats 3 --chunk 50)
+}
+candidates() {  # each experiments/candidates/*.patch timed at 3 seeds; CAND=GLOB: only the
+  # patches it names (CAND='learn_*')
+  for p in experiments/candidates/${CAND:-*}.patch; do
+    cand_seeds "$(basename "$p" .patch)" "$1" 3
+  done
 }
 combo() {  # combo TIMEOUT A+B+...: the named candidate patches applied together, timed at 3 seeds
   local dir="$PWD/runs/combo" n
@@ -183,7 +180,7 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   # adds, 4 x ~0.4 ms), the gate inside (its select of the whole state, 0.85 ms). `flags64`
   # comes next.
   head_row
-  bench head-64 110 "" -- --seeds 64 --repeats 3 --chunk 50
+  head64_row
   cand_seeds heads_per_step 150 "3 64"
   cand_seeds learn_leaf_adds 150 "3 64"
   cand_seeds learn_gate_inside 150 "3 64"
@@ -191,7 +188,7 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
 fi
 if [ "$phase" = flags64 ]; then  # options of this tree that may pay at many seeds (64: the step
   # bound by throughput), against the tree; then the eval plan batched and the 3-seed profile
-  bench head-64 110 "" -- --seeds 64 --repeats 3 --chunk 50
+  head64_row
   # the plan's gates go through HBM as array ops: the fused f32 planner kernel keeps them on
   # chip (the direct path's plans; slower at 3 seeds in 2026-12-15; never timed at many seeds).
   # Compiled for an H100 (deviceless, 64 seeds) its chain is 179 kernels, not 213.

@@ -54,8 +54,9 @@ _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?op_name=\"([^\"]*)\"")
 
 def scope_map(hlo_text: str) -> dict[str, str]:
     """HLO instruction name -> its op_name metadata (fusions: their root's), from compiled text.
-    A fusion with no metadata of its own (XLA leaves some multi-output fusions without) gets the
-    op_name of the last instruction that has one in the computation it calls, its root's first."""
+    A fusion with no metadata of its own (XLA leaves a few without: four pad fusions in a compile
+    of the step for an H100) gets the op_name of the last instruction that has one in the
+    computation it calls, its root's first."""
     out = {}
     for line in hlo_text.splitlines():
         m = _INSTR.match(line)
@@ -73,17 +74,14 @@ def scope_map(hlo_text: str) -> dict[str, str]:
     return out
 
 
-_SHAPE = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*(.*?)\s[a-z][\w\-]*\(")
-
-
 def shape_map(hlo_text: str) -> dict[str, str]:
     """HLO instruction name -> its result shape without layouts (``f32[3,16,4096,64]``), to tell
     apart a profile's kernels that have no scope."""
     out = {}
     for line in hlo_text.splitlines():
-        m = _SHAPE.match(line)
+        m = _TOP.match(line)
         if m:
-            out.setdefault(m.group(1), re.sub(r"\{[^}]*\}", "", m.group(2)))
+            out.setdefault(m.group("name"), re.sub(r"\{[^}]*\}", "", m.group("shape")))
     return out
 
 
@@ -91,7 +89,8 @@ _NO_KERNEL = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast", 
               "copy-done", "after-all", "partition-id", "replica-id"}
 # name = SHAPE opcode(...): the opcode is the first lower-case word before "(" (tuple shapes hold
 # spaces and parentheses, but no such word).
-_TOP = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=.*?\s([a-z][\w\-]*)\(")
+_TOP = re.compile(r"^\s*(?:ROOT\s+)?%?(?P<name>[\w.\-]+)\s*=\s*(?P<shape>.*?)\s"
+                  r"(?P<op>[a-z][\w\-]*)\(")
 
 
 def _computation(header: str) -> str | None:
@@ -122,7 +121,7 @@ def static_counts(hlo_text: str, where: str = "all") -> collections.Counter:
                     or where == "loop" and entry or where == "entry" and not entry)
             continue
         m = _TOP.match(line)
-        if skip or not m or m.group(1) in _NO_KERNEL:
+        if skip or not m or m.group("op") in _NO_KERNEL:
             continue
         nm = re.search(r'op_name="([^"]*)"', line)
         out[part_of(nm.group(1)) if nm else "other"] += 1
@@ -156,7 +155,7 @@ def async_overlap(hlo_text: str) -> list[tuple[int, int]]:
     for line in hlo_text.splitlines():
         if line and not line[0].isspace():
             name = _computation(line)
-        elif (m := _TOP.match(line)) and m.group(1) not in _NO_KERNEL:
+        elif (m := _TOP.match(line)) and m.group("op") not in _NO_KERNEL:
             own[name] += 1
     out, pending, skip = [], {}, False
     for line in hlo_text.splitlines():
@@ -166,15 +165,15 @@ def async_overlap(hlo_text: str) -> list[tuple[int, int]]:
         m = _TOP.match(line)
         if skip or not m:
             continue
-        if m.group(1) == "call-start":
+        if m.group("op") == "call-start":
             callee = _called(line, "to_apply")
             pending[_NAME.match(line).group(1)] = [own[callee] if callee else 0, 0]
-        elif m.group(1) == "call-done":
+        elif m.group("op") == "call-done":
             start = re.search(r"call-done\(%?([\w.\-]+)", line).group(1)
             inside, beside = pending.pop(start, (0, 0))
             if inside:
                 out.append((inside, beside))
-        elif m.group(1) not in _NO_KERNEL:
+        elif m.group("op") not in _NO_KERNEL:
             for k in pending:
                 pending[k][1] += 1
     return out
@@ -217,7 +216,7 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
         best: dict[str, tuple[float, collections.Counter]] = {}
         for line in comps.get(comp, []):
             name = _NAME.match(line).group(1)
-            op = m.group(1) if (m := _TOP.match(line)) else "parameter"
+            op = m.group("op") if (m := _TOP.match(line)) else "parameter"
             rhs = line.split("=", 1)[1]
             deps = [best[n] for n in _OPERAND.findall(rhs) if n in best and n != name]
             length, parts = max(deps, key=lambda d: d[0], default=(0, collections.Counter()))
@@ -255,7 +254,7 @@ def step_body(hlo_text: str) -> str | None:
     """The chunk loop's body (one env step): the entry's ``while`` with the most known trips."""
     comps, entry = _computations(hlo_text)
     loops = [(_trips(line, 0), _called(line, "body")) for line in comps.get(entry, [])
-             if (m := _TOP.match(line)) and m.group(1) == "while"]
+             if (m := _TOP.match(line)) and m.group("op") == "while"]
     return max(loops)[1] if loops else None
 
 

@@ -202,8 +202,8 @@ class TrainConfig:
     eval_plan: Literal["batched", "apart", "stream"] = "apart"
     """How the eval car's plan is launched (the same numbers in each; a speed knob): "apart" (the
     default), its own call, which depends on nothing this step computes before it (its episode's
-    params, its own frame), so CONCURRENT CUDA graphs run it beside the updates (H200, 3 seeds:
-    2.08 ms a step against 2.21 batched, 2026-12-21); "batched" with the one training car's, as
+    params, its own frame), so CONCURRENT CUDA graphs run it beside the updates (H200, 3 seeds,
+    48ce03c with the two-level search: 2.08 ms a step against 2.21 batched, 2026-12-21); "batched" with the one training car's, as
     one call vmapped over the two (params, obs) pairs (fewer launches); "stream",
     apart and on a second GPU stream (``jax.experimental.compute_on("gpu_stream:1")``; as
     "apart" off a GPU). Whether either overlaps is up to XLA's schedule (``profile_step

@@ -170,10 +170,11 @@ def test_candidate_patches_still_apply_to_the_tree():
 
 
 def test_bench_step_times_the_configs_eval_plan_unless_told(monkeypatch, capsys):
-    """bench_step's rows are the defaults' rows: without --eval-plan it times the config's
+    """bench_step's rows are the config's rows: without --eval-plan it times the variant's
     train.eval_plan (a benchmark that kept its own default timed a turned-back option)."""
+    import dataclasses
+
     from experiments import bench_step
-    from gcgjax.config import TrainConfig
     seen = []
 
     def fake_measure(cfg, seeds, chunk, repeats, trace, learn=True):
@@ -181,12 +182,18 @@ def test_bench_step_times_the_configs_eval_plan_unless_told(monkeypatch, capsys)
         return dict(updates=4, samples=1, step_ms=1.0, spread_ms=0.0, sps_seed=1.0, sps_total=1.0,
                     compile_s=0.0)
 
+    real_get = bench_step.variants.get
+
+    def stream_variant(name):  # a config whose eval plan is no bench default
+        cfg = real_get(name)
+        return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_plan="stream"))
+
     monkeypatch.setattr(bench_step, "measure", fake_measure)
+    monkeypatch.setattr(bench_step.variants, "get", stream_variant)
     bench_step.main(["--seeds", "1", "--preset", "tiny"])
-    bench_step.main(["--seeds", "1", "--preset", "tiny", "--eval-plan", "batched", "stream"])
-    assert seen == [TrainConfig().eval_plan, "batched", "stream"]
-    assert TrainConfig().eval_plan != "batched"  # else the first row could not tell
-    assert '"eval_plan": "apart"' in capsys.readouterr().out
+    bench_step.main(["--seeds", "1", "--preset", "tiny", "--eval-plan", "batched", "apart"])
+    assert seen == ["stream", "batched", "apart"]
+    assert '"eval_plan": "stream"' in capsys.readouterr().out
 
 
 def test_gpu_perf_script_parses_and_runs_each_phase_it_lists():

@@ -43,8 +43,8 @@ def test_summary_sums_device_kernels_by_part():
 
 
 def test_a_fusion_without_metadata_takes_its_computations_scope_and_the_top_list_shows_shapes():
-    """A multi-output fusion that XLA left without op_name (the 64-seed profile's largest kernel
-    had no scope) is read by what it calls, its root first; each top kernel shows its shape."""
+    """A fusion that XLA left without op_name is read by what it calls, its root first; each top
+    kernel shows its shape (the 64-seed profile's largest kernel showed neither scope nor shape)."""
     hlo = "\n".join([
         "%fused_stack (p0: f32[2,8]) -> (f32[2,8], f32[16]) {",
         '  %a = f32[16] reshape(%p0), metadata={op_name="jit(f)/while/body/learn/reshape"}',

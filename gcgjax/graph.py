@@ -373,11 +373,16 @@ class GCGNet(nn.Module):
             # in bf16 planning: looked up at the f32 actions), or the branch and W per step.
             wx_at = ((lambda a: action_table.apply(table, a)) if table is not None
                      else (lambda a: self.lstm.project(self.action_fc(a))))
-            c, h, hs = c0, h0, []
+            # The heads run on each step's h as it comes: stacking the hidden states first
+            # writes the whole [H, B, K, u] once more (a transpose into the heads' GEMM, 2 x 1.4
+            # ms of a 27 ms step at 64 seeds on an H200), where the heads' outputs are [B, K].
+            c, h, ys, vs = c0, h0, [], []
             for t in range(horizon):                         # static unroll: H small and fixed
                 c, h = self.lstm(c, h, wx_at(acts[t]))
-                hs.append(h)
-            hs = jnp.stack(hs)                               # [H, B, K, u]
+                ys.append(self.head(h.astype(dtype))[..., 0])
+                if self.cfg.output == "value":
+                    vs.append(self.value_head(h.astype(dtype))[..., 0])
+            return jnp.stack(ys, -1), (jnp.stack(vs, -1) if vs else None)   # [B, K, H]
         hs = hs.astype(dtype)                                # bf16 planning: stored in bf16
         y = jnp.moveaxis(self.head(hs)[..., 0], 0, -1)       # [B, K, H]
         v = None

@@ -153,7 +153,9 @@ def update(cfg: Config, state: TrainState, batch: Batch,
     flat_grads = ravel_pytree(grads)[0]
     updates, opt_state = optimizer(cfg, state.params).update(flat_grads, state.opt_state,
                                                              flat_params)
-    params = unravel(flat_params + updates)
+    # Each leaf adds its slice of the update (the same f32 sums), not the flat update to the flat
+    # parameters then sliced: fewer kernels, and no flat copy of the new parameters.
+    params = jax.tree.map(jnp.add, state.params, unravel(updates))
     metrics = {"loss": value, "grad_norm": optax.tree.norm(flat_grads), **aux}
     return state._replace(params=params, opt_state=opt_state,
                           n_updates=state.n_updates + 1), metrics

@@ -17,7 +17,9 @@ has 932 in the loop body: learn 772, plan 80, env 36, replay 7.)
 Both also give the step's longest chain of dependent kernels (``critical_path``): counted in
 kernels by ``--static``, timed by the trace's kernel times in a profile. Where independent
 kernels overlap (CONCURRENT CUDA graphs), it is the least a step can take; the gap to the step's
-measured time is what overlap has not yet won.
+measured time is what overlap has not yet won. ``--static`` also sums the bytes a step's kernels
+write (``written_bytes``, from their result shapes) and lists the largest results: where a step
+is bound by memory traffic (many seeds), those are the copies to remove, found without a GPU.
 
 Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
@@ -245,6 +247,73 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
     return chain(computation)
 
 
+_BYTES = {"pred": 1, "s8": 1, "u8": 1, "bf16": 2, "f16": 2, "s16": 2, "u16": 2, "f32": 4,
+          "s32": 4, "u32": 4, "f64": 8, "s64": 8, "u64": 8}
+
+
+def shape_bytes(shape: str) -> int:
+    """Bytes of an HLO result shape (a tuple's: all its arrays), ``f32[3,16]{1,0}`` -> 192."""
+    total = 0
+    for dtype, dims in re.findall(r"\b([a-z]+\d*)\[([\d,]*)\]", shape):
+        n = 1
+        for d in filter(None, dims.split(",")):
+            n *= int(d)
+        total += n * _BYTES.get(dtype, 0)
+    return total
+
+
+def written_bytes(hlo_text: str, computation: str
+                  ) -> tuple[collections.Counter, list[tuple[int, str, str, str]]]:
+    """What ``computation``'s kernels write, read from their result shapes: (bytes by part, and
+    each kernel's (bytes, name, shape, scope), largest first).
+
+    A deviceless view of memory traffic, where a step is bound by it: without a GPU, the largest
+    results are the copies to look at. A ``while`` counts its body's times its known trips; a
+    ``call`` (also ``call-start``) its callee's; a ``conditional`` its largest branch's. An
+    in-place update (a dynamic-update-slice, also fused) writes a slice of its result, not all
+    of it, and is left out."""
+    comps, _ = _computations(hlo_text)
+    scopes = scope_map(hlo_text)
+
+    def walk(comp: str, times: int, out: collections.Counter, rows: list, seen: set) -> None:
+        if comp in seen:
+            return
+        for line in comps.get(comp, []):
+            if not (m := _TOP.match(line)):
+                continue
+            op, name = m.group("op"), m.group("name")
+            if op == "while":
+                for sub in filter(None, (_called(line, "condition"), _called(line, "body"))):
+                    walk(sub, times * _trips(line, 1), out, rows, seen | {comp})
+            elif op in ("call", "call-start"):
+                if callee := _called(line, "to_apply"):
+                    walk(callee, times, out, rows, seen | {comp})
+            elif op == "conditional":
+                branches = re.search(r"branch_computations=\{([^}]*)\}", line)
+                names = ([b.strip().lstrip("%") for b in branches.group(1).split(",")]
+                         if branches else
+                         re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", line))
+                best = None
+                for b in names:
+                    sub, sub_rows = collections.Counter(), []
+                    walk(b, times, sub, sub_rows, seen | {comp})
+                    if best is None or sum(sub.values()) > sum(best[0].values()):
+                        best = (sub, sub_rows)
+                if best:
+                    out.update(best[0])
+                    rows.extend(best[1])
+            elif op not in _NO_KERNEL and op != "call-done" and not re.search(
+                    r"dynamic[-_]update[-_]slice", name):
+                n = times * shape_bytes(m.group("shape"))
+                scope = scopes.get(name, "")
+                out[part_of(scope) if scope else "other"] += n
+                rows.append((n, name, re.sub(r"\{[^}]*\}", "", m.group("shape")), scope))
+
+    by, rows = collections.Counter(), []
+    walk(computation, 1, by, rows, set())
+    return by, sorted(rows, key=lambda r: -r[0])
+
+
 def chain_parts(by: collections.Counter, unit: str) -> str:
     """"learn 132, plan 55 kernels" from a chain's length by part."""
     return ", ".join(f"{p} {v:.0f}" for p, v in by.most_common()) + f" {unit}"
@@ -354,6 +423,15 @@ def static_report(cfg, a) -> str:
         length, by = critical_path(text, body)
         out += (f"\nlongest chain of dependent kernels in an env step: {length:.0f} kernels; "
                 + chain_parts(by, "kernels"))
+    if body:
+        by, rows = written_bytes(text, body)
+        out += ("\nbytes an env step's kernels write (their results; in-place updates left out): "
+                + ", ".join(f"{p} {v / 1e6:,.0f}" for p, v in by.most_common())
+                + f"; total {sum(by.values()) / 1e6:,.0f} MB\nlargest results (MB, part, name, "
+                "shape, scope):")
+        for n, name, shape, scope in rows[:a.top]:
+            out += (f"\n  {n / 1e6:>8.1f}  {part_of(scope) if scope else 'other':<11} "
+                    f"{name[:36]:<36} {shape[:40]:<40} {scope[-70:]}")
     if overlap := async_overlap(text):
         out += ("\nasync calls that launch kernels (each: its kernels, the caller's kernels "
                 f"scheduled between its start and done; 0 = it runs alone): {overlap}")
@@ -384,6 +462,8 @@ def main(argv=None) -> None:
                     help="profile with XLA's command buffers (CUDA graphs) as configured; by "
                          "default they are turned off, since a trace sees a graph as one event")
     ap.add_argument("--dump", default=None, help="with --static: write the compiled HLO here")
+    ap.add_argument("--top", type=int, default=15,
+                    help="with --static: how many of the largest kernel results to list")
     a = ap.parse_args(argv)
     if a.target and not a.static:
         ap.error("--target needs --static (nothing runs on a target without its device)")

@@ -2,7 +2,8 @@
 import re
 
 from experiments.profile_step import (async_overlap, busy_us, critical_path, main, part_of,
-                                      scope_map, shape_map, static_counts, step_body, summarize)
+                                      scope_map, shape_bytes, shape_map, static_counts, step_body,
+                                      summarize, written_bytes)
 
 
 def test_busy_time_counts_overlapping_kernels_once():
@@ -228,6 +229,12 @@ def test_static_count_of_a_compiled_step_has_every_part(capsys):
     total = int(re.search(r"total (\d+)", out).group(1))
     parts = dict((p, int(n)) for p, n in re.findall(r"(\w+) (\d+)", chain.group(2)))
     assert 0 < int(chain.group(1)) < total and parts["learn"] > 0 and parts["plan"] > 0
+    # What the step's kernels write, by part: learning writes (its updated state) and plans.
+    wrote = re.search(r"kernels write \(.*?\): (.*); total ([\d,]+) MB", full)
+    assert wrote, full
+    by = dict((p, float(n.replace(",", ""))) for p, n in re.findall(r"(\w+) ([\d,.]+)",
+                                                                    wrote.group(1)))
+    assert {"learn", "plan"} <= set(by) and "largest results (MB" in full
 
 
 def test_compiling_for_a_gpu_without_one_gives_its_kernels_or_names_the_missing_plugin():
@@ -257,3 +264,42 @@ def test_compiling_for_a_gpu_without_one_gives_its_kernels_or_names_the_missing_
     with gpu_targets.compiling_for(dev):
         text = jax.jit(fwd).lower(*args).compile().as_text()
     assert "_lstm_fwd_kernel" in text
+
+
+def test_written_bytes_sum_result_shapes_by_part_times_trips_and_leave_in_place_updates_out():
+    hlo = "\n".join([
+        "%fused_computation.3 (p: f32[4]) -> f32[4] {",
+        '  %m = f32[4] multiply(%p, %p), metadata={op_name="jit(f)/while/body/learn/mul"}',
+        "}",
+        "%inner.5 (c: (s32[])) -> (s32[]) {",
+        '  %k = f32[2,8]{1,0} fusion(%c), kind=kLoop, calls=%fused_computation.3, '
+        'metadata={op_name="jit(f)/while/body/env/k"}',
+        "}",
+        "%branch_a (x: f32[]) -> f32[] {",
+        '  %ba = f32[100] fusion(%x), kind=kLoop, calls=%fused_computation.3, '
+        'metadata={op_name="jit(f)/while/body/plan/a"}',
+        "}",
+        "%branch_b (x: f32[]) -> f32[] {",
+        '  %bb = bf16[10] fusion(%x), kind=kLoop, calls=%fused_computation.3, '
+        'metadata={op_name="jit(f)/while/body/plan/b"}',
+        "}",
+        "%body.7 (c: (f32[4], s32[])) -> (f32[4], s32[]) {",
+        "  %c = (f32[4], s32[]) parameter(0)",
+        '  %g = f32[4] get-tuple-element(%c), index=0',
+        '  %fusion.1 = (f32[4]{0}, u8[3,2]{1,0}) fusion(%g), kind=kLoop, '
+        'calls=%fused_computation.3, metadata={op_name="jit(f)/while/body/learn/mul"}',
+        '  %loop_dynamic_update_slice_fusion = u8[1000]{0} fusion(%g), kind=kLoop, '
+        'calls=%fused_computation.3, metadata={op_name="jit(f)/while/body/replay/dus"}',
+        '  %w = (s32[]) while(%g), condition=%cond.2, body=%inner.5, '
+        'backend_config={"known_trip_count":{"n":"3"}}',
+        '  %cd = f32[] conditional(%p0, %g, %g), true_computation=%branch_a, '
+        'false_computation=%branch_b',
+        "  ROOT %t = (f32[4], s32[]) tuple(%g, %i)",
+        "}",
+    ])
+    by, rows = written_bytes(hlo, "body.7")
+    # learn: a tuple's f32[4] + u8[3,2]; env: f32[2,8] x 3 trips; plan: the larger branch; the
+    # in-place update of the replay and the tuple-element plumbing write nothing here.
+    assert dict(by) == {"learn": 16 + 6, "env": 3 * 64, "plan": 400}
+    assert [r[1] for r in rows] == ["ba", "k", "fusion.1"] and rows[1][2] == "f32[2,8]"
+    assert shape_bytes("(bf16[2,3]{1,0}, pred[5])") == 17

@@ -17,9 +17,11 @@ has 932 in the loop body: learn 772, plan 80, env 36, replay 7.)
 Both also give the step's longest chain of dependent kernels (``critical_path``): counted in
 kernels by ``--static``, timed by the trace's kernel times in a profile. Where independent
 kernels overlap (CONCURRENT CUDA graphs), it is the least a step can take; the gap to the step's
-measured time is what overlap has not yet won. ``--static`` also sums the bytes a step's kernels
-write (``written_bytes``, from their result shapes) and lists the largest results: where a step
-is bound by memory traffic (many seeds), those are the copies to remove, found without a GPU.
+measured time is what overlap has not yet won; ``--static --chain`` lists the chain's kernels
+(what orders them: an update that waits for the plan shows there). ``--static`` also sums the
+bytes a step's kernels write (``written_bytes``, from their result shapes) and lists the largest
+results: where a step is bound by memory traffic (many seeds), those are the copies to remove,
+found without a GPU.
 
 Each device event of the trace names its HLO instruction (``hlo_op``); the compiled program's
 text maps that instruction to its ``op_name`` metadata, whose path holds the ``jax.named_scope``
@@ -196,8 +198,8 @@ def _computations(hlo_text: str) -> tuple[dict[str, list[str]], str | None]:
     return out, entry
 
 
-def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None = None
-                  ) -> tuple[float, collections.Counter]:
+def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None = None,
+                  path: list | None = None) -> tuple[float, collections.Counter]:
     """The longest chain of kernels in ``computation`` that must run one after another (each
     waits for an operand from the one before): (its length, its length by part).
 
@@ -207,9 +209,12 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
     its condition's and body's chains times its known trip count (once if unknown); a ``call``
     (also an async ``call-start``) its callee's chain; a ``conditional`` its longest branch's.
     ``cost``: instruction name -> time of one run (from a profile; a kernel not in it costs 0);
-    without it each kernel costs 1, so the length is a count of kernels."""
+    without it each kernel costs 1, so the length is a count of kernels. ``path``: a list to fill
+    with the chain's instructions in ``computation``, first to last, each as (name, its length on
+    the chain, its part; a loop, call or branch as one entry), to tell what orders them."""
     comps, _ = _computations(hlo_text)
     memo: dict[str, tuple[float, collections.Counter]] = {}
+    came = {}   # the top computation's instructions: (the operand its chain comes through, own)
 
     def chain(comp: str) -> tuple[float, collections.Counter]:
         if comp in memo:
@@ -220,8 +225,9 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
             name = _NAME.match(line).group(1)
             op = m.group("op") if (m := _TOP.match(line)) else "parameter"
             rhs = line.split("=", 1)[1]
-            deps = [best[n] for n in _OPERAND.findall(rhs) if n in best and n != name]
-            length, parts = max(deps, key=lambda d: d[0], default=(0, collections.Counter()))
+            deps = [(best[n], n) for n in _OPERAND.findall(rhs) if n in best and n != name]
+            (length, parts), prev = max(deps, key=lambda d: d[0][0],
+                                        default=((0, collections.Counter()), None))
             own = (0, collections.Counter())
             if op == "while":
                 trips, n, by = _trips(line, 1), 0, collections.Counter()
@@ -241,7 +247,17 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
                 c = 1 if cost is None else cost.get(name, 0.0)
                 own = (c, collections.Counter({part_of(nm.group(1)) if nm else "other": c}))
             best[name] = (length + own[0], parts + own[1])
+            if comp == computation:
+                came[name] = (prev, own)
         memo[comp] = max(best.values(), key=lambda d: d[0], default=(0, collections.Counter()))
+        if comp == computation and path is not None and best:
+            name = max(best, key=lambda n: best[n][0])
+            while name is not None:
+                prev, (n, by) = came[name]
+                if n:
+                    path.append((name, n, by.most_common(1)[0][0] if by else "other"))
+                name = prev
+            path.reverse()
         return memo[comp]
 
     return chain(computation)
@@ -420,9 +436,15 @@ def static_report(cfg, a) -> str:
            f"kernels per env step (the chunk loop's body): {show(step)}\n"
            f"kernels per chunk call, outside the loop: {show(chunk)}")
     if body := step_body(text):
-        length, by = critical_path(text, body)
+        path: list = []
+        length, by = critical_path(text, body, path=path)
         out += (f"\nlongest chain of dependent kernels in an env step: {length:.0f} kernels; "
                 + chain_parts(by, "kernels"))
+        if a.chain:
+            scopes = scope_map(text)
+            out += "\nthe chain, first to last (kernels, part, name, scope):"
+            for name, n, part in path:
+                out += f"\n  {n:>4.0f}  {part:<11} {name[:36]:<36} {scopes.get(name, '')[-80:]}"
     if body:
         by, rows = written_bytes(text, body)
         out += ("\nbytes an env step's kernels write (their results; in-place updates left out): "
@@ -462,6 +484,8 @@ def main(argv=None) -> None:
                     help="profile with XLA's command buffers (CUDA graphs) as configured; by "
                          "default they are turned off, since a trace sees a graph as one event")
     ap.add_argument("--dump", default=None, help="with --static: write the compiled HLO here")
+    ap.add_argument("--chain", action="store_true",
+                    help="with --static: list the kernels of the step's longest chain")
     ap.add_argument("--top", type=int, default=15,
                     help="with --static: how many of the largest kernel results to list")
     a = ap.parse_args(argv)

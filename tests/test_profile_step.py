@@ -195,8 +195,12 @@ def test_longest_chain_counts_loop_trips_and_the_longest_branch_and_skips_what_r
     hlo = _chain_hlo()
     assert step_body(hlo) == "body.6"
     # a, c, d (learn 3); 4 trips of k1, k2 and the condition's kc (env 12); branch l1-l3 (learn 3)
-    length, by = critical_path(hlo, "body.6")
+    path = []
+    length, by = critical_path(hlo, "body.6", path=path)
     assert (length, dict(by)) == (18, {"learn": 6, "env": 12})
+    # The chain's instructions in the body, first to last: the loop and the branch as one each.
+    assert path == [("a", 1, "learn"), ("c", 1, "learn"), ("d", 1, "learn"), ("w", 12, "env"),
+                    ("k", 3, "learn")]
     # Timed: the chain through b and e (50 + 10 µs) outweighs a ... l3 (1 + 1 + 1 + 4 x 5.5 + 0)
     cost = {"a": 1, "b": 50, "c": 1, "d": 1, "e": 10, "k1": 2, "k2": 3, "kc": 0.5}
     length, by = critical_path(hlo, "body.6", cost)
@@ -217,7 +221,7 @@ def test_longest_chain_counts_loop_trips_and_the_longest_branch_and_skips_what_r
 
 
 def test_static_count_of_a_compiled_step_has_every_part(capsys):
-    main(["--static", "--preset", "tiny", "--seeds", "1", "--chunk", "2"])
+    main(["--static", "--preset", "tiny", "--seeds", "1", "--chunk", "2", "--chain"])
     full = capsys.readouterr().out
     out = full.split("kernels per chunk call")[0]   # the per-step line
     counts = dict(re.findall(r"(plan|env|learn|replay) (\d+)", out))
@@ -226,6 +230,9 @@ def test_static_count_of_a_compiled_step_has_every_part(capsys):
     # planning and learning lie on it (the updates need the step's transition).
     chain = re.search(r"longest chain .*?: (\d+) kernels; (.*) kernels", full)
     assert chain, full
+    listed = full.split("the chain, first to last")[1].split("bytes an env step")[0]
+    counts = [int(n) for n in re.findall(r"^\s+(\d+)\s+[a-z_]+\s", listed, re.M)]
+    assert sum(counts) == int(chain.group(1)), listed   # --chain lists the whole chain
     total = int(re.search(r"total (\d+)", out).group(1))
     parts = dict((p, int(n)) for p, n in re.findall(r"(\w+) (\d+)", chain.group(2)))
     assert 0 < int(chain.group(1)) < total and parts["learn"] > 0 and parts["plan"] > 0

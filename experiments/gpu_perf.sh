@@ -182,16 +182,18 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   # the rows before): this tree at 3 and 64 seeds (the planner's heads on each step's h and the
   # leaf adds, kept at 8930b84: 23.8 against 27.2 ms at 64 seeds); the fused planner kernel
   # with W x from the action table (compiled for an H100 at 64 seeds, plan writes 2.8 GB a step,
-  # not 15.9, and the step's chain is 182 kernels, not 216); the updates sampling the replay as
-  # the step found it (the plan off the 3-seed chain: 177 kernels, not 218); both together; the
-  # table kernel in 64-sequence blocks. `second` comes next.
+  # not 15.9, and the step's chain is 182 kernels, not 216), in 32- and 64-sequence blocks; the
+  # updates sampling the replay as the step found it (the plan off the 3-seed chain: 177
+  # kernels, not 218); both together. `second` comes next.
   head_row
   head64_row
   cand_seeds planner_kernel_table 150 "3 64" --planner-kernel pallas
+  cand_seeds planner_kernel_table_b64 150 "3 64" --planner-kernel pallas
+  # an option that changes what is sampled (never the default; issue 9's numbers stay the
+  # same): it tells how much of the 3-seed step the chain explains
   cand_seeds learn_before_store 150 "3 64" --learn-replay before_store
   combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
     --learn-replay before_store
-  cand_seeds planner_kernel_table_b64 150 "3 64" --planner-kernel pallas
 fi
 if [ "$phase" = second ]; then  # the first conv's patches in bf16 (2.1 GB of learn patches
   # written a step at 64 seeds, 0.45 in bf16); the two small candidates never timed alone at 64

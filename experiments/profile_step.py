@@ -85,7 +85,7 @@ def shape_map(hlo_text: str) -> dict[str, str]:
     for line in hlo_text.splitlines():
         m = _TOP.match(line)
         if m:
-            out.setdefault(m.group("name"), re.sub(r"\{[^}]*\}", "", m.group("shape")))
+            out.setdefault(m.group("name"), _no_layout(m.group("shape")))
     return out
 
 
@@ -141,6 +141,19 @@ def _called(line: str, key: str) -> str | None:
     """The computation an instruction names by ``key`` (body, condition, to_apply), if any."""
     m = re.search(key + r"=%?([\w.\-]+)", line)
     return m.group(1) if m else None
+
+
+def _branches(line: str) -> list[str]:
+    """The branch computations a ``conditional`` names (indexed, or true / false)."""
+    m = re.search(r"branch_computations=\{([^}]*)\}", line)
+    if m:
+        return [b.strip().lstrip("%") for b in m.group(1).split(",")]
+    return re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", line)
+
+
+def _no_layout(shape: str) -> str:
+    """An HLO shape without its layouts: ``f32[3,16]{1,0}`` -> ``f32[3,16]``."""
+    return re.sub(r"\{[^}]*\}", "", shape)
 
 
 def _trips(line: str, unknown: int) -> int:
@@ -238,10 +251,7 @@ def critical_path(hlo_text: str, computation: str, cost: dict[str, float] | None
             elif op in ("call", "call-start"):
                 own = chain(callee) if (callee := _called(line, "to_apply")) else own
             elif op == "conditional":
-                branches = re.search(r"branch_computations=\{([^}]*)\}", line)
-                names = ([b.strip().lstrip("%") for b in branches.group(1).split(",")] if branches
-                         else re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", line))
-                own = max((chain(b) for b in names), key=lambda d: d[0], default=own)
+                own = max((chain(b) for b in _branches(line)), key=lambda d: d[0], default=own)
             elif op not in _NO_KERNEL and op != "call-done":
                 nm = re.search(r'op_name="([^"]*)"', line)
                 c = 1 if cost is None else cost.get(name, 0.0)
@@ -305,12 +315,8 @@ def written_bytes(hlo_text: str, computation: str
                 if callee := _called(line, "to_apply"):
                     walk(callee, times, out, rows, seen | {comp})
             elif op == "conditional":
-                branches = re.search(r"branch_computations=\{([^}]*)\}", line)
-                names = ([b.strip().lstrip("%") for b in branches.group(1).split(",")]
-                         if branches else
-                         re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", line))
                 best = None
-                for b in names:
+                for b in _branches(line):
                     sub, sub_rows = collections.Counter(), []
                     walk(b, times, sub, sub_rows, seen | {comp})
                     if best is None or sum(sub.values()) > sum(best[0].values()):
@@ -323,7 +329,7 @@ def written_bytes(hlo_text: str, computation: str
                 n = times * shape_bytes(m.group("shape"))
                 scope = scopes.get(name, "")
                 out[part_of(scope) if scope else "other"] += n
-                rows.append((n, name, re.sub(r"\{[^}]*\}", "", m.group("shape")), scope))
+                rows.append((n, name, _no_layout(m.group("shape")), scope))
 
     by, rows = collections.Counter(), []
     walk(computation, 1, by, rows, set())

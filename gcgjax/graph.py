@@ -379,9 +379,10 @@ class GCGNet(nn.Module):
             c, h, ys, vs = c0, h0, [], []
             for t in range(horizon):                         # static unroll: H small and fixed
                 c, h = self.lstm(c, h, wx_at(acts[t]))
-                ys.append(self.head(h.astype(dtype))[..., 0])
+                ht = h.astype(dtype)                         # bf16 planning: the heads in bf16
+                ys.append(self.head(ht)[..., 0])
                 if self.cfg.output == "value":
-                    vs.append(self.value_head(h.astype(dtype))[..., 0])
+                    vs.append(self.value_head(ht)[..., 0])
             return jnp.stack(ys, -1), (jnp.stack(vs, -1) if vs else None)   # [B, K, H]
         hs = hs.astype(dtype)                                # bf16 planning: stored in bf16
         y = jnp.moveaxis(self.head(hs)[..., 0], 0, -1)       # [B, K, H]

@@ -5,7 +5,8 @@
 #                                                         # block sizes) and learning before
 #                                                         # the store at 3 and 64
 #   bash experiments/gpu_perf.sh second                   # conv0_bf16 and two small candidates
-#                                                         # at 3 and 64; the 64-seed profile
+#                                                         # at 3 and 64; the 64-seed profile;
+#                                                         # the table kernel's agreement
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
@@ -160,6 +161,16 @@ cand_seeds() {  # cand_seeds NAME TIMEOUT "SEEDS" [ARGS...]: one candidate patch
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" \
     bench "cand-$name" "$to" "" -- --seeds $seeds --repeats 3 --chunk 50 "$@")
 }
+cand_check() {  # cand_check NAME TIMEOUT [ARGS...]: check_fused (planner agreement, plan times)
+  # in a copy of the tree with one candidate patch applied (ARGS: check_fused flags)
+  local dir="$PWD/runs/cand_$1" name=$1 to=$2
+  shift 2
+  copy_tree "$dir"
+  apply_patch "$dir" "$name" || { echo "=== $name: patch did not apply"; return; }
+  (cd "$dir" && PYTHONPATH="$HOME/site:$dir" timeout "$to" python3 -m experiments.check_fused \
+    --seeds 3 --repeats 5 "$@" 2>&1 | grep -v -i "import warp\|import mujoco_warp" \
+    | tee "$OUT/check_$name.txt")
+}
 candidates() {  # each experiments/candidates/*.patch timed at 3 and 64 seeds (at 64 the step
   # is bound by throughput, and a patch that is even at 3 may pay there); CAND=GLOB: only the
   # patches it names (CAND='learn_*')
@@ -203,6 +214,8 @@ if [ "$phase" = second ]; then  # the first conv's patches in bf16 (2.1 GB of le
   cand_seeds learn_gate_sums 150 "3 64"
   cand_seeds logs_packed 150 "3 64"
   profile 64 130
+  # the table kernel's plans on this card (TF32 products) against the f32 array ops
+  cand_check planner_kernel_table 150 --obs 256 --candidates xla_table pallas_table
 fi
 if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree
   head_row

@@ -214,6 +214,6 @@ def test_gpu_perf_script_parses_and_runs_each_phase_it_lists():
     assert {"next", "second", "table", "cand"} <= listed
     assert listed == blocks, (listed - blocks, blocks - listed)
     # a patch the script names is there (a kept or dropped patch is deleted, its call not)
-    named = set(re.findall(r"^\s*cand_seeds (\w+) ", text, re.M))
+    named = set(re.findall(r"^\s*cand_(?:seeds|check) (\w+) ", text, re.M))
     have = {p.stem for p in (script.parent / "candidates").glob("*.patch")}
     assert named <= have, named - have

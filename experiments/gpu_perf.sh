@@ -151,13 +151,20 @@ graphs_check() {  # graphs_check TIMEOUT: a chunk under CONCURRENT CUDA graphs a
   timeout "$1" python3 -m experiments.check_graphs --seeds 3 --chunk 50 2>&1 \
     | grep -v -i "import warp\|import mujoco_warp" | tee -a "$OUT/check_graphs.txt"
 }
+patched() {  # patched DIR A+B+...: a fresh copy of the tree in DIR with the named candidate
+  # patches applied (says which did not apply, and fails)
+  local n
+  copy_tree "$1"
+  for n in ${2//+/ }; do
+    apply_patch "$1" "$n" \
+      || { echo "=== $2: $n did not apply" | tee -a "$OUT/bench.txt"; return 1; }
+  done
+}
 cand_seeds() {  # cand_seeds NAME TIMEOUT "SEEDS" [ARGS...]: one candidate patch applied to a copy
   # of the tree, timed at each seed count (ARGS: bench_step flags, e.g. --planner-kernel pallas)
   local dir="$PWD/runs/cand_$1" name=$1 to=$2 seeds=$3
   shift 3
-  copy_tree "$dir"
-  apply_patch "$dir" "$name" \
-    || { echo "=== $name: patch did not apply" | tee -a "$OUT/bench.txt"; return; }
+  patched "$dir" "$name" || return
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" \
     bench "cand-$name" "$to" "" -- --seeds $seeds --repeats 3 --chunk 50 "$@")
 }
@@ -165,8 +172,7 @@ cand_check() {  # cand_check NAME TIMEOUT [ARGS...]: check_fused (planner agreem
   # in a copy of the tree with one candidate patch applied (ARGS: check_fused flags)
   local dir="$PWD/runs/cand_$1" name=$1 to=$2
   shift 2
-  copy_tree "$dir"
-  apply_patch "$dir" "$name" || { echo "=== $name: patch did not apply"; return; }
+  patched "$dir" "$name" || return
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" timeout "$to" python3 -m experiments.check_fused \
     --seeds 3 --repeats 5 "$@" 2>&1 | grep -v -i "import warp\|import mujoco_warp" \
     | tee "$OUT/check_$name.txt")
@@ -180,13 +186,9 @@ candidates() {  # each experiments/candidates/*.patch timed at 3 and 64 seeds (a
 }
 combo() {  # combo TIMEOUT A+B+... [ARGS...]: the named candidate patches applied together, timed
   # at 3 seeds (ARGS: bench_step flags)
-  local dir="$PWD/runs/combo" n to=$1 names=$2
+  local dir="$PWD/runs/combo" to=$1 names=$2
   shift 2
-  copy_tree "$dir"
-  for n in ${names//+/ }; do
-    apply_patch "$dir" "$n" \
-      || { echo "=== combo $names: $n did not apply" | tee -a "$OUT/bench.txt"; return; }
-  done
+  patched "$dir" "$names" || return
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" row3 "combo-$names" "$to" "" "$@")
 }
 if [ "$phase" = next ]; then  # a session's first call, most wanted first (a call cut short keeps

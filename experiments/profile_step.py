@@ -451,7 +451,6 @@ def static_report(cfg, a) -> str:
             out += "\nthe chain, first to last (kernels, part, name, scope):"
             for name, n, part in path:
                 out += f"\n  {n:>4.0f}  {part:<11} {name[:36]:<36} {scopes.get(name, '')[-80:]}"
-    if body:
         by, rows = written_bytes(text, body)
         out += ("\nbytes an env step's kernels write (their results; in-place updates left out): "
                 + ", ".join(f"{p} {v / 1e6:,.0f}" for p, v in by.most_common())

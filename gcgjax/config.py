@@ -203,8 +203,9 @@ class TrainConfig:
     """How the eval car's plan is launched (the same numbers in each; a speed knob): "apart" (the
     default), its own call, which depends on nothing this step computes before it (its episode's
     params, its own frame), so CONCURRENT CUDA graphs run it beside the updates (H200, 3 seeds,
-    48ce03c with the two-level search: 2.08 ms a step against 2.21 batched, 2026-12-21); "batched" with the one training car's, as
-    one call vmapped over the two (params, obs) pairs (fewer launches); "stream",
+    48ce03c with the two-level search: 2.08 ms a step against 2.21 batched, 2026-12-21);
+    "batched" with the one training car's, as one call vmapped over the two (params, obs) pairs
+    (fewer launches); "stream",
     apart and on a second GPU stream (``jax.experimental.compute_on("gpu_stream:1")``; as
     "apart" off a GPU). Whether either overlaps is up to XLA's schedule (``profile_step
     --static`` counts what runs between the stream call's start and done: 0 with jaxlib 0.10.2 and

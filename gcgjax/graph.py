@@ -364,6 +364,12 @@ class GCGNet(nn.Module):
         acts = jnp.moveaxis(actions, 2, 0)                   # [H, B, K, A] time-major
         if table is None:
             acts = acts.astype(dtype)
+
+        def outputs(hs):  # the heads of hidden states [..., u] (in dtype) -> (y, v) [...]
+            hs = hs.astype(dtype)                            # bf16 planning: the heads in bf16
+            v = self.value_head(hs)[..., 0] if self.cfg.output == "value" else None
+            return self.head(hs)[..., 0], v
+
         if table is None and self.cfg.model.lstm_inputs == "precompute":  # one GEMM each
             wx = self.lstm.project(self.action_fc(acts))     # [H, B, K, 4u]
             hs = self.lstm.unroll(c0, h0, wx)                # [H, B, K, u]
@@ -376,20 +382,15 @@ class GCGNet(nn.Module):
             # The heads run on each step's h as it comes: stacking the hidden states first
             # writes the whole [H, B, K, u] once more (a transpose into the heads' GEMM, 2 x 1.4
             # ms of a 27 ms step at 64 seeds on an H200), where the heads' outputs are [B, K].
-            c, h, ys, vs = c0, h0, [], []
+            c, h, steps = c0, h0, []
             for t in range(horizon):                         # static unroll: H small and fixed
                 c, h = self.lstm(c, h, wx_at(acts[t]))
-                ht = h.astype(dtype)                         # bf16 planning: the heads in bf16
-                ys.append(self.head(ht)[..., 0])
-                if self.cfg.output == "value":
-                    vs.append(self.value_head(ht)[..., 0])
-            return jnp.stack(ys, -1), (jnp.stack(vs, -1) if vs else None)   # [B, K, H]
-        hs = hs.astype(dtype)                                # bf16 planning: stored in bf16
-        y = jnp.moveaxis(self.head(hs)[..., 0], 0, -1)       # [B, K, H]
-        v = None
-        if self.cfg.output == "value":
-            v = jnp.moveaxis(self.value_head(hs)[..., 0], 0, -1)
-        return y, v
+                steps.append(outputs(h))
+            ys, vs = zip(*steps)
+            return jnp.stack(ys, -1), (None if vs[0] is None else jnp.stack(vs, -1))  # [B, K, H]
+        y, v = outputs(hs)                                   # [H, B, K]
+        last = lambda x: None if x is None else jnp.moveaxis(x, 0, -1)
+        return last(y), last(v)                              # [B, K, H]
 
     def __call__(self, obs: jax.Array, actions: jax.Array) -> jax.Array:
         return self.predict(self.encode(obs), actions)

@@ -196,22 +196,24 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   # leaf adds, kept at 8930b84: 23.8 against 27.2 ms at 64 seeds); the fused planner kernel
   # with W x from the action table (compiled for an H100 at 64 seeds, plan writes 2.8 GB a step,
   # not 15.9, and the step's chain is 182 kernels, not 216), in 32- and 64-sequence blocks; the
-  # updates sampling the replay as the step found it (the plan off the 3-seed chain: 177
-  # kernels, not 218); both together. `second` comes next.
+  # per-tensor decay, clip and Adam leaf by leaf (the 3-seed chain 194 kernels, not 218; 726
+  # in all, not 600); the updates sampling the replay as the step found it (the plan off the
+  # 3-seed chain: 177 kernels, not 218). `second` comes next.
   head_row
   head64_row
   cand_seeds planner_kernel_table 150 "3 64" --planner-kernel pallas
   cand_seeds planner_kernel_table_b64 150 "3 64" --planner-kernel pallas
+  cand_seeds learn_leafwise_adam 150 "3 64"
   # an option that changes what is sampled (never the default; issue 9's numbers stay the
   # same): it tells how much of the 3-seed step the chain explains
   cand_seeds learn_before_store 150 "3 64" --learn-replay before_store
-  combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
-    --learn-replay before_store
 fi
 if [ "$phase" = second ]; then  # the first conv's patches in bf16 (2.1 GB of learn patches
   # written a step at 64 seeds, 0.45 in bf16); the two small candidates never timed alone at 64
   # seeds; then the 64-seed profile of this tree, whose largest copies are the next candidates
   head64_row
+  combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
+    --learn-replay before_store
   cand_seeds conv0_bf16_patches 150 "3 64"
   cand_seeds learn_gate_sums 150 "3 64"
   cand_seeds logs_packed 150 "3 64"

@@ -193,17 +193,17 @@ combo() {  # combo TIMEOUT A+B+... [ARGS...]: the named candidate patches applie
 }
 if [ "$phase" = next ]; then  # a session's first call, most wanted first (a call cut short keeps
   # the rows before): this tree at 3 and 64 seeds (the planner's heads on each step's h and the
-  # leaf adds, kept at 8930b84: 23.8 against 27.2 ms at 64 seeds); the fused planner kernel
-  # with W x from the action table (compiled for an H100 at 64 seeds, plan writes 2.8 GB a step,
-  # not 15.9, and the step's chain is 182 kernels, not 216), in 32- and 64-sequence blocks; the
-  # per-tensor decay, clip and Adam leaf by leaf (the 3-seed chain 194 kernels, not 218; 726
-  # in all, not 600); the updates sampling the replay as the step found it (the plan off the
+  # leaf adds, kept at 8930b84: 23.8 against 27.2 ms at 64 seeds); the per-tensor decay, clip
+  # and Adam leaf by leaf (the 3-seed chain 194 kernels, not 218; 726 in all, not 600); the
+  # fused planner kernel with W x from the action table (compiled for an H100 at 64 seeds, plan
+  # writes 2.8 GB a step, not 15.9, and the step's chain is 182 kernels, not 216), in 32- and
+  # 64-sequence blocks; the updates sampling the replay as the step found it (the plan off the
   # 3-seed chain: 177 kernels, not 218). `second` comes next.
   head_row
   head64_row
+  cand_seeds learn_leafwise_adam 150 "3 64"
   cand_seeds planner_kernel_table 150 "3 64" --planner-kernel pallas
   cand_seeds planner_kernel_table_b64 150 "3 64" --planner-kernel pallas
-  cand_seeds learn_leafwise_adam 150 "3 64"
   # an option that changes what is sampled (never the default; issue 9's numbers stay the
   # same): it tells how much of the 3-seed step the chain explains
   cand_seeds learn_before_store 150 "3 64" --learn-replay before_store

@@ -225,6 +225,7 @@ if [ "$phase" = second ]; then  # the first conv's patches in bf16 (2.1 GB of le
   head64_row
   combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
     --learn-replay before_store
+  combo 100 planner_kernel_table+learn_leafwise_adam --planner-kernel pallas
   cand_seeds conv0_bf16_patches 150 "3 64"
   cand_seeds learn_gate_sums 150 "3 64"
   cand_seeds logs_packed 150 "3 64"

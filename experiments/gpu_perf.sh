@@ -8,7 +8,8 @@
 #   bash experiments/gpu_perf.sh leaf                     # next's first rows for a short call:
 #                                                         # the tree and the leafwise Adam at
 #                                                         # 3 seeds, then at 64
-#   bash experiments/gpu_perf.sh second                   # conv0_bf16 and two small candidates
+#   bash experiments/gpu_perf.sh second                   # the table kernel's two combos at 3;
+#                                                         # conv0_bf16 and two small candidates
 #                                                         # at 3 and 64; the 64-seed profile;
 #                                                         # the table kernel's agreement
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
@@ -219,9 +220,11 @@ if [ "$phase" = leaf ]; then  # for a call with little device time left: the lea
   head64_row
   cand_seeds learn_leafwise_adam 100 "64"
 fi
-if [ "$phase" = second ]; then  # the first conv's patches in bf16 (2.1 GB of learn patches
-  # written a step at 64 seeds, 0.45 in bf16); the two small candidates never timed alone at 64
-  # seeds; then the 64-seed profile of this tree, whose largest copies are the next candidates
+if [ "$phase" = second ]; then  # the table kernel with learning before the store and with the
+  # leafwise Adam (a 3-seed chain of 161 kernels, deviceless); the first conv's patches in bf16
+  # (2.1 GB of learn patches written a step at 64 seeds, 0.45 in bf16); the two small
+  # candidates never timed alone at 64 seeds; then the 64-seed profile of this tree, whose
+  # largest copies are the next candidates
   head64_row
   combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
     --learn-replay before_store

@@ -9,9 +9,11 @@
 #                                                         # the tree and the leafwise Adam at
 #                                                         # 3 seeds, then at 64
 #   bash experiments/gpu_perf.sh second                   # the table kernel's two combos at 3;
+#                                                         # the strided conv patches;
 #                                                         # conv0_bf16 and two small candidates
-#                                                         # at 3 and 64; the 64-seed profile;
-#                                                         # the table kernel's agreement
+#                                                         # at 3 and 64
+#   bash experiments/gpu_perf.sh third                    # the 64-seed profile; the table
+#                                                         # kernel's agreement on the card
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
@@ -221,19 +223,24 @@ if [ "$phase" = leaf ]; then  # for a call with little device time left: the lea
   cand_seeds learn_leafwise_adam 100 "64"
 fi
 if [ "$phase" = second ]; then  # the table kernel with learning before the store and with the
-  # leafwise Adam (a 3-seed chain of 161 kernels, deviceless); the first conv's patches in bf16
+  # leafwise Adam (a 3-seed chain of 161 kernels, deviceless); the convs' patches as strided
+  # slices, alone and with the leafwise Adam (186, not 194); the first conv's patches in bf16
   # (2.1 GB of learn patches written a step at 64 seeds, 0.45 in bf16); the two small
-  # candidates never timed alone at 64 seeds; then the 64-seed profile of this tree, whose
-  # largest copies are the next candidates
+  # candidates never timed alone at 64 seeds. `third` comes next.
   head64_row
   combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
     --learn-replay before_store
   combo 100 planner_kernel_table+learn_leafwise_adam --planner-kernel pallas
+  cand_seeds conv_strided_patches 150 "3 64"
+  combo 100 learn_leafwise_adam+conv_strided_patches
   cand_seeds conv0_bf16_patches 150 "3 64"
   cand_seeds learn_gate_sums 150 "3 64"
   cand_seeds logs_packed 150 "3 64"
+fi
+if [ "$phase" = third ]; then  # the 64-seed profile of this tree, whose largest copies are the
+  # next candidates; the table kernel's plans on this card (TF32 products) against the f32 array
+  # ops
   profile 64 130
-  # the table kernel's plans on this card (TF32 products) against the f32 array ops
   cand_check planner_kernel_table 150 --obs 256 --candidates xla_table pallas_table
 fi
 if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree

@@ -5,9 +5,6 @@
 #                                                         # planner kernel (two block sizes)
 #                                                         # and learning before the store at
 #                                                         # 3 and 64
-#   bash experiments/gpu_perf.sh leaf                     # next's first rows for a short call:
-#                                                         # the tree and the leafwise Adam at
-#                                                         # 3 seeds, then at 64
 #   bash experiments/gpu_perf.sh second                   # the table kernel's two combos at 3;
 #                                                         # the strided conv patches;
 #                                                         # conv0_bf16 and two small candidates
@@ -199,28 +196,22 @@ combo() {  # combo TIMEOUT A+B+... [ARGS...]: the named candidate patches applie
   (cd "$dir" && PYTHONPATH="$HOME/site:$dir" row3 "combo-$names" "$to" "" "$@")
 }
 if [ "$phase" = next ]; then  # a session's first call, most wanted first (a call cut short keeps
-  # the rows before): this tree at 3 and 64 seeds (the planner's heads on each step's h and the
-  # leaf adds, kept at 8930b84: 23.8 against 27.2 ms at 64 seeds); the per-tensor decay, clip
-  # and Adam leaf by leaf (the 3-seed chain 194 kernels, not 218; 726 in all, not 600); the
+  # the rows before): this tree and the per-tensor decay, clip and Adam leaf by leaf (the
+  # 3-seed chain 194 kernels, not 218; 726 in all, not 600) at 3 seeds, then both at 64 (the
+  # tree's heads on each step's h and leaf adds, kept at 8930b84: 23.8 against 27.2 ms); the
   # fused planner kernel with W x from the action table (compiled for an H100 at 64 seeds, plan
   # writes 2.8 GB a step, not 15.9, and the step's chain is 182 kernels, not 216), in 32- and
   # 64-sequence blocks; the updates sampling the replay as the step found it (the plan off the
   # 3-seed chain: 177 kernels, not 218). `second` comes next.
   head_row
+  cand_seeds learn_leafwise_adam 100 "3"    # first: the pair a short call most wants
   head64_row
-  cand_seeds learn_leafwise_adam 150 "3 64"
+  cand_seeds learn_leafwise_adam 100 "64"
   cand_seeds planner_kernel_table 150 "3 64" --planner-kernel pallas
   cand_seeds planner_kernel_table_b64 150 "3 64" --planner-kernel pallas
   # an option that changes what is sampled (never the default; issue 9's numbers stay the
   # same): it tells how much of the 3-seed step the chain explains
   cand_seeds learn_before_store 150 "3 64" --learn-replay before_store
-fi
-if [ "$phase" = leaf ]; then  # for a call with little device time left: the leafwise Adam
-  # against this tree at 3 seeds first (the chain it shortens), then at 64
-  head_row
-  cand_seeds learn_leafwise_adam 100 "3"
-  head64_row
-  cand_seeds learn_leafwise_adam 100 "64"
 fi
 if [ "$phase" = second ]; then  # the table kernel with learning before the store and with the
   # leafwise Adam (a 3-seed chain of 161 kernels, deviceless); the convs' patches as strided

@@ -45,7 +45,8 @@ def _choices(cls, field: str) -> tuple[str, ...]:
 
 
 MODEL_FLAGS = {n: _choices(ModelConfig, n) for n in
-               ("lstm_inputs", "planner_kernel", "lstm_kernel", "planner_dtype", "planner_inputs")}
+               ("lstm_inputs", "planner_kernel", "lstm_kernel", "planner_dtype", "planner_inputs",
+                "conv_impl")}
 """The model's speed knobs a benchmark may override (``--planner-kernel`` ...)."""
 
 EVAL_PLANS = _choices(TrainConfig, "eval_plan")

@@ -223,6 +223,7 @@ if [ "$phase" = second ]; then  # the table kernel with learning before the stor
   # (2.1 GB of learn patches written a step at 64 seeds, 0.45 in bf16); the two small
   # candidates never timed alone at 64 seeds. `third` comes next.
   head64_row
+  cand_seeds learn_leafwise_adam 150 "3 64" --conv-impl lax  # the leafwise Adam with cuDNN convs
   combo 100 planner_kernel_table+learn_before_store --planner-kernel pallas \
     --learn-replay before_store
   combo 100 planner_kernel_table+learn_leafwise_adam --planner-kernel pallas

@@ -16,7 +16,11 @@ Adam(lr, eps). ``metrics["grad_norm"]`` is the global norm of the loss gradient 
 clipping. The optimiser runs on the parameters raveled into one f32 vector (``opt_state`` holds
 flat moments): a handful of fused elementwise ops instead of a few per parameter leaf — faster to
 compile and fewer kernels per update. Per-tensor norms are one segment sum over static segment
-ids, the decay mask a static 0/1 vector, so the flat form keeps the per-leaf arithmetic.
+ids, the decay mask a static 0/1 vector, so the flat form keeps the per-leaf arithmetic. With the
+per-tensor clip, ``update`` runs the same arithmetic leaf by leaf instead (``_leafwise_step``,
+the moments still flat): each tensor's step waits only for its own gradient, which shortens an
+update's chain of dependent kernels on a GPU (2.205 against 2.306 ms a step at 3 seeds, H100,
+2026-12-22).
 """
 from __future__ import annotations
 
@@ -42,9 +46,16 @@ class TrainState(NamedTuple):
     target_ready: jax.Array   # bool[]: a target update has happened (bootstrap enabled)
 
 
+ADAM_B1, ADAM_B2 = 0.9, 0.999  # optax's defaults, named for the leaf-by-leaf step
+
 DECAYED = ("kernel", "W", "U")
 """Parameter names that get weight decay under ``decay_on="kernels"``: Flax conv/dense kernels
 and the MI-LSTM's W and U (the reference regularises exactly its weight matrices)."""
+
+
+def _leaf_name(path) -> str:
+    """A parameter leaf's own name ("kernel", "bias", "W", ...) from its tree path."""
+    return getattr(path[-1], "key", str(path[-1]))
 
 
 def _leaf_layout(params) -> tuple[np.ndarray, np.ndarray]:
@@ -52,7 +63,7 @@ def _leaf_layout(params) -> tuple[np.ndarray, np.ndarray]:
     leaves = jax.tree_util.tree_flatten_with_path(params)[0]
     ids, mask = [], []
     for i, (path, leaf) in enumerate(leaves):
-        name = getattr(path[-1], "key", str(path[-1]))
+        name = _leaf_name(path)
         ids.append(np.full((int(np.prod(leaf.shape)),), i, np.int32))
         mask.append(np.full((int(np.prod(leaf.shape)),), float(name in DECAYED), np.float32))
     return np.concatenate(ids), np.concatenate(mask)
@@ -111,7 +122,8 @@ def decay_and_clip(cfg: Config, params) -> optax.GradientTransformation:
 def optimizer(cfg: Config, params) -> optax.GradientTransformation:
     """The optimiser of the raveled ``params`` (any pytree of arrays or of their shapes)."""
     o = cfg.optim
-    return optax.chain(decay_and_clip(cfg, params), optax.adam(o.lr, eps=o.adam_eps))
+    return optax.chain(decay_and_clip(cfg, params),
+                       optax.adam(o.lr, b1=ADAM_B1, b2=ADAM_B2, eps=o.adam_eps))
 
 
 def init_opt_state(cfg: Config, params) -> optax.OptState:
@@ -149,16 +161,43 @@ def update(cfg: Config, state: TrainState, batch: Batch,
     """One gradient step. Returns the new state and scalar metrics (loss, grad_norm, ...)."""
     (value, aux), grads = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)(
         cfg, state.params, state.target_params, state.target_ready, batch, key)
-    flat_params, unravel = ravel_pytree(state.params)
-    flat_grads = ravel_pytree(grads)[0]
-    updates, opt_state = optimizer(cfg, state.params).update(flat_grads, state.opt_state,
-                                                             flat_params)
-    # Each leaf adds its slice of the update (the same f32 sums), not the flat update to the flat
-    # parameters then sliced: fewer kernels, and no flat copy of the new parameters.
-    params = jax.tree.map(jnp.add, state.params, unravel(updates))
-    metrics = {"loss": value, "grad_norm": optax.tree.norm(flat_grads), **aux}
+    if cfg.optim.clip == "per_tensor":
+        params, opt_state = _leafwise_step(cfg, state.params, grads, state.opt_state)
+    else:
+        flat_params, unravel = ravel_pytree(state.params)
+        flat_grads = ravel_pytree(grads)[0]
+        updates, opt_state = optimizer(cfg, state.params).update(flat_grads, state.opt_state,
+                                                                 flat_params)
+        # Each leaf adds its slice of the update (the same f32 sums), not the flat update to the
+        # flat parameters then sliced: fewer kernels, and no flat copy of the new parameters.
+        params = jax.tree.map(jnp.add, state.params, unravel(updates))
+    metrics = {"loss": value, "grad_norm": optax.tree.norm(grads), **aux}
     return state._replace(params=params, opt_state=opt_state,
                           n_updates=state.n_updates + 1), metrics
+
+
+def _leafwise_step(cfg: Config, params, grads, opt_state):
+    """``optimizer``'s step (decay, per-tensor clip, Adam) leaf by leaf: each tensor's norm and
+    update wait only for its own gradient. The moments stay one flat vector each (slices)."""
+    o = cfg.optim
+    inner, (adam, rest) = opt_state
+    count = optax.safe_int32_increment(adam.count)
+    b1, b2 = ADAM_B1, ADAM_B2
+    c1, c2 = 1 - b1 ** count, 1 - b2 ** count
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
+    out, mus, nus, off = [], [], [], 0
+    for (path, p), g in zip(leaves, jax.tree.leaves(grads)):
+        n = p.size
+        if o.decay_on == "all" or _leaf_name(path) in DECAYED:
+            g = g + o.weight_decay * p
+        norm = jnp.sqrt(jnp.sum(jnp.square(g)))
+        g = g * (o.clip_norm / jnp.maximum(norm, o.clip_norm))
+        mu = (1 - b1) * g + b1 * adam.mu[off:off + n].reshape(p.shape)
+        nu = (1 - b2) * jnp.square(g) + b2 * adam.nu[off:off + n].reshape(p.shape)
+        out.append(p - o.lr * ((mu / c1) / (jnp.sqrt(nu / c2) + o.adam_eps)))
+        mus.append(mu.ravel()); nus.append(nu.ravel()); off += n
+    adam = adam._replace(count=count, mu=jnp.concatenate(mus), nu=jnp.concatenate(nus))
+    return jax.tree_util.tree_unflatten(treedef, out), (inner, (adam, rest))
 
 
 def update_target(state: TrainState) -> TrainState:

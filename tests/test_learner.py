@@ -171,3 +171,29 @@ def test_per_segment_clip_reads_segments_longer_than_a_block_whole():
         w = g[ids == s].astype(np.float64)
         np.testing.assert_allclose(got[ids == s], w / max(np.linalg.norm(w), 1.0), rtol=1e-6)
     np.testing.assert_array_equal(got[ids == 2], g[ids == 2])
+
+
+def test_leafwise_step_equals_the_flat_optax_chain_over_steps():
+    """The per-tensor path (``update``'s leaf-by-leaf decay, clip and Adam) against the flat
+    optax chain of ``optimizer`` on the same gradients: same params and moments to rounding,
+    over three steps (Adam's bias corrections move), with a clip that bites."""
+    for decay_on in ("kernels", "all"):
+        cfg = tiny(optim=OptimConfig(lr=3e-3, clip_norm=0.05, weight_decay=0.1,
+                                     decay_on=decay_on))
+        assert cfg.optim.clip == "per_tensor"
+        state = state_for(cfg)
+        flat, unravel = ravel_pytree(state.params)
+        opt, opt_state = L.optimizer(cfg, state.params), state.opt_state
+        for i in range(3):
+            grads = jax.grad(lambda p, i=i: L.loss_fn(cfg, p, p, state.target_ready,
+                                                      batch_for(cfg, key=i),
+                                                      jax.random.key(i))[0])(state.params)
+            assert max(float(jnp.linalg.norm(g)) for g in jax.tree.leaves(grads)) > 0.05
+            upd, opt_state = opt.update(ravel_pytree(grads)[0], opt_state, flat)
+            flat = flat + upd
+            params, leaf_state = jax.jit(partial(L._leafwise_step, cfg))(state.params, grads,
+                                                                          state.opt_state)
+            np.testing.assert_allclose(ravel_pytree(params)[0], flat, rtol=1e-6, atol=1e-7)
+            jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9),
+                         leaf_state, opt_state)
+            state = state._replace(params=unravel(flat), opt_state=opt_state)

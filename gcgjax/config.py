@@ -50,7 +50,7 @@ class ModelConfig:
     conv_impl: Literal["einsum", "lax"] = "einsum"
     """How convolutions are computed: "einsum" = patch extraction + one GEMM (stays a batched GEMM
     when params are vmapped over seeds); "lax" = ``lax.conv_general_dilated`` (becomes a grouped
-    convolution under a seed vmap: 4.43 against 2.31 ms a step at 3 seeds, H100, 2026-12-22). Same
+    convolution under a seed vmap: 4.43 against 2.31 ms a step at 3 seeds, H100, 94fa479). Same
     numbers up to rounding."""
     lstm_inputs: Literal["precompute", "per_step"] = "precompute"
     """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at

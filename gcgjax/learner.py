@@ -13,14 +13,14 @@ regulariser) on the weight matrices only (``decay_on="kernels"``) or on all para
 clip each parameter tensor's gradient to norm ``clip_norm`` (``clip="per_tensor"``, the
 reference's per-variable clip) or the whole gradient by its global norm ("global") ->
 Adam(lr, eps). ``metrics["grad_norm"]`` is the global norm of the loss gradient before decay and
-clipping. The optimiser runs on the parameters raveled into one f32 vector (``opt_state`` holds
-flat moments): a handful of fused elementwise ops instead of a few per parameter leaf — faster to
-compile and fewer kernels per update. Per-tensor norms are one segment sum over static segment
-ids, the decay mask a static 0/1 vector, so the flat form keeps the per-leaf arithmetic. With the
-per-tensor clip, ``update`` runs the same arithmetic leaf by leaf instead (``_leafwise_step``,
-the moments still flat): each tensor's step waits only for its own gradient, which shortens an
-update's chain of dependent kernels on a GPU (2.205 against 2.306 ms a step at 3 seeds, H100,
-2026-12-22).
+clipping. ``opt_state`` holds Adam's moments as flat f32 vectors (one layout for checkpoints).
+With the per-tensor clip (the default), ``update`` runs the step leaf by leaf
+(``_leafwise_step``): each tensor's norm and update wait only for its own gradient, which
+shortens an update's chain of dependent kernels on a GPU (2.205 against 2.306 ms a step at 3
+seeds, H100, 94fa479). With the global clip the optimiser runs on the parameters raveled into
+one vector (``optimizer``), a handful of fused elementwise ops; its per-tensor form (static
+segment ids, a 0/1 decay mask) builds ``opt_state`` and is the reference the leafwise step is
+tested against.
 """
 from __future__ import annotations
 
@@ -195,7 +195,9 @@ def _leafwise_step(cfg: Config, params, grads, opt_state):
         mu = (1 - b1) * g + b1 * adam.mu[off:off + n].reshape(p.shape)
         nu = (1 - b2) * jnp.square(g) + b2 * adam.nu[off:off + n].reshape(p.shape)
         out.append(p - o.lr * ((mu / c1) / (jnp.sqrt(nu / c2) + o.adam_eps)))
-        mus.append(mu.ravel()); nus.append(nu.ravel()); off += n
+        mus.append(mu.ravel())
+        nus.append(nu.ravel())
+        off += n
     adam = adam._replace(count=count, mu=jnp.concatenate(mus), nu=jnp.concatenate(nus))
     return jax.tree_util.tree_unflatten(treedef, out), (inner, (adam, rest))
 

@@ -31,7 +31,8 @@ def measure(cfgs, seeds: int, chunk: int, repeats: int) -> dict:
     values = lanes.stack(cfgs, member_of_lane) if len(cfgs) > 1 else {}
     tr = Trainer(cfgs[0])
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(list(range(seeds)) * len(cfgs)))
-    fn = compile_options.jit(cfgs[0], lambda c, v: tr.run_lanes(c, chunk, v), donate_argnums=0)
+    fn = compile_options.jit(cfgs[0], lambda c, v: tr.run_lanes(c, chunk, v), len(member_of_lane),
+                             donate_argnums=0)
     t0 = time.perf_counter()
     compiled = fn.lower(carry, values).compile()
     t_compile = time.perf_counter() - t0

@@ -55,6 +55,8 @@ EVAL_PLANS = _choices(TrainConfig, "eval_plan")
 CUDA_GRAPHS = _choices(TrainConfig, "cuda_graphs")
 """``train.cuda_graphs``' choices (``--cuda-graphs``)."""
 
+DOT_MERGERS = _choices(TrainConfig, "dot_merger")
+"""``train.dot_merger``'s choices (``--dot-merger``)."""
 LEARN_REPLAYS = _choices(TrainConfig, "learn_replay")
 """``train.learn_replay``'s choices (``--learn-replay``)."""
 
@@ -78,7 +80,7 @@ def build(cfg, seeds: int, chunk: int, learn: bool = True):
     tr = Trainer(cfg)
     tr.learns = tr.learns and learn
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
-    fn = compile_options.jit(cfg, lambda c: tr.run_lanes(c, chunk), donate_argnums=0)
+    fn = compile_options.jit(cfg, lambda c: tr.run_lanes(c, chunk), seeds, donate_argnums=0)
     t0 = time.perf_counter()
     compiled = fn.lower(carry).compile()
     t_compile = time.perf_counter() - t0
@@ -134,6 +136,8 @@ def main(argv=None) -> None:
                         "config's)")
     p.add_argument("--cuda-graphs", default=TrainConfig.cuda_graphs, choices=CUDA_GRAPHS,
                    help="how XLA orders a CUDA graph's kernels (train.cuda_graphs)")
+    p.add_argument("--dot-merger", default=TrainConfig.dot_merger, choices=DOT_MERGERS,
+                   help="whether XLA joins products sharing an operand (train.dot_merger)")
     p.add_argument("--learn-replay", default=None, choices=LEARN_REPLAYS,
                    help="which replay the updates sample (train.learn_replay; default: the "
                         "config's)")
@@ -155,6 +159,7 @@ def main(argv=None) -> None:
                                             a.eval_plan):
         ep = ep or base.train.eval_plan
         t = dataclasses.replace(base.train, eval_every=m, eval_plan=ep, cuda_graphs=a.cuda_graphs,
+                                dot_merger=a.dot_merger,
                                 learn_replay=a.learn_replay or base.train.learn_replay,
                                 **({"updates_per_step": u} if u else {}))
         cfg = dataclasses.replace(base, train=t)
@@ -162,8 +167,9 @@ def main(argv=None) -> None:
             cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, num_samples=k))
         r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
         r.update(tag=a.tag, device=dev.device_kind, variant=a.variant, eval_every=m, eval_plan=ep,
-                 cuda_graphs=a.cuda_graphs, learn_replay=cfg.train.learn_replay,
-                 compile_options=compile_options.for_run(cfg),
+                 cuda_graphs=a.cuda_graphs, dot_merger=a.dot_merger,
+                 learn_replay=cfg.train.learn_replay,
+                 compile_options=compile_options.for_run(cfg, s),
                  **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})
         print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {m:>5} {ep:>9} {r['step_ms']:>9.3f} "
               f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "

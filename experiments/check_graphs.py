@@ -48,7 +48,7 @@ def check(cfg, seeds: int, chunk: int) -> dict:
     default = _compiled(tr, carry, chunk, {})
     carry, _ = default(carry)  # fills the replay, then skip learning-starts
     carry = carry._replace(step=carry.step + cfg.train.learning_starts)
-    options = compile_options.for_run(cfg)
+    options = compile_options.for_run(cfg, seeds)
     plain, again = default(carry), default(carry)  # the control: one program run twice
     with_options = _compiled(tr, carry, chunk, options)(carry)
     return dict(options=options, control=differences(plain, again),

@@ -49,9 +49,9 @@ import time
 import jax
 
 from experiments import gpu_targets
-from experiments.bench_step import (EVAL_PLANS, LEARN_REPLAYS, add_model_flags, build, sized,
-                                    with_model_flags)
-from gcgjax import presets, variants
+from experiments.bench_step import (DOT_MERGERS, EVAL_PLANS, LEARN_REPLAYS, add_model_flags,
+                                    build, sized, with_model_flags)
+from gcgjax import compile_options, presets, variants
 from gcgjax.loop import Trainer, seed_keys
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
@@ -438,7 +438,9 @@ def static_report(cfg, a) -> str:
     program = learn_alone if a.learn_only else (lambda c: tr.run_lanes(c, a.chunk))
     # For a target, Pallas kernels lower for its GPU too (not interpret mode, as on this CPU).
     with gpu_targets.compiling_for(dev) if a.target else contextlib.nullcontext():
-        text = jax.jit(program).lower(carry).compile().as_text()
+        # The options that change the kernels (not the CUDA graphs' order, left out here).
+        text = jax.jit(program, compiler_options=compile_options.passes(cfg, a.seeds) or None
+                       ).lower(carry).compile().as_text()
     if a.dump:
         with open(a.dump, "w") as f:
             f.write(text)
@@ -446,7 +448,7 @@ def static_report(cfg, a) -> str:
     out = (f"device: {where}, jax {jax.__version__}, {a.variant}, preset {a.preset}, seeds "
            f"{a.seeds}, planner_inputs {cfg.model.planner_inputs}, planner_dtype "
            f"{cfg.model.planner_dtype}, eval_plan {cfg.train.eval_plan}, learn_replay "
-           f"{cfg.train.learn_replay}\n")
+           f"{cfg.train.learn_replay}, dot_merger {cfg.train.dot_merger}\n")
     if a.learn_only:
         out += f"kernels of one step's updates, compiled alone: {show(static_counts(text))}"
         body = _computations(text)[1]
@@ -494,6 +496,8 @@ def main(argv=None) -> None:
     add_model_flags(ap)
     ap.add_argument("--eval-plan", choices=EVAL_PLANS, default=None,
                     help="how the eval car's plan is launched (train.eval_plan)")
+    ap.add_argument("--dot-merger", choices=DOT_MERGERS, default=None,
+                    help="whether XLA joins products sharing an operand (train.dot_merger)")
     ap.add_argument("--learn-replay", choices=LEARN_REPLAYS, default=None,
                     help="which replay the updates sample (train.learn_replay)")
     ap.add_argument("--out", default=None, help="also write the summary to this file")
@@ -531,6 +535,9 @@ def main(argv=None) -> None:
     if a.learn_replay:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
                                                                  learn_replay=a.learn_replay))
+    if a.dot_merger:
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
+                                                                 dot_merger=a.dot_merger))
     if a.static:
         try:
             print(static_report(cfg, a), flush=True)

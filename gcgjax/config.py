@@ -220,6 +220,15 @@ class TrainConfig:
     beside the recurrence); "xla" = XLA's default. The same kernels either way; a speed knob
     (H200, 5d1c447, 3 seeds: 2.40 vs 2.83 ms a step). An
     ``--xla_gpu_command_buffer_scheduling_mode`` in ``XLA_FLAGS`` wins over it."""
+    dot_merger: Literal["auto", "off", "xla"] = "auto"
+    """Whether XLA may join products that share an operand into one GEMM (GPU only;
+    ``gcgjax.compile_options``): "off" keeps them apart; "xla" = XLA's default, which at a few
+    seeds joins the planner's per-step heads back into one product after a concatenation of all
+    the steps' hidden states, and the plan's first conv with the updates' (the plan then waits
+    for the updates' sampling); "auto" = "off" for a program of at most 16 seeds a device, else
+    "xla". The same sums either way; a speed knob (H100, 3 seeds: 1.977 against 2.113 ms a step
+    off; 64 seeds: 26.256 against 25.943). A ``--xla_gpu_dot_merger_threshold_mb`` in
+    ``XLA_FLAGS`` wins over it."""
     learn_replay: Literal["after_store", "before_store"] = "after_store"
     """Which replay a step's updates sample: "after_store" (the default, Alg. 1's and the
     reference code's order), the replay with this step's transitions stored; "before_store", the

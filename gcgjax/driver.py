@@ -71,7 +71,7 @@ class Runner:
         self.trainer = Trainer(cfg)
         self.mesh = sharding.seed_mesh(len(seeds), devices)
         self.sharding = sharding.seed_sharding(self.mesh)
-        keys = np.asarray(seed_keys(seeds))
+        keys = self.keys = np.asarray(seed_keys(seeds))
         self.values = {k: np.asarray(v) for k, v in (values or {}).items()}
         if any(v.shape != (len(seeds),) for v in self.values.values()):
             raise ValueError(f"lane values need one entry per seed ({len(seeds)})")
@@ -87,7 +87,8 @@ class Runner:
         def chunk(c):
             return self.trainer.run_lanes(c, num_steps, values)
 
-        fn = compile_options.jit(self.cfg, chunk, in_shardings=self.sharding,
+        lanes = len(self.keys) // (1 if self.mesh is None else self.mesh.size)
+        fn = compile_options.jit(self.cfg, chunk, lanes, in_shardings=self.sharding,
                                  out_shardings=self.sharding, donate_argnums=0)
         return fn.lower(spec).compile()
 

@@ -188,6 +188,11 @@ def _leafwise_step(cfg: Config, params, grads, opt_state):
     out, mus, nus, off = [], [], [], 0
     for (path, p), g in zip(leaves, jax.tree.leaves(grads)):
         n = p.size
+        # The barrier (it computes nothing) gives this update its own name for p, so that XLA
+        # cannot fuse it with another reader of p into one kernel: compiled for an H100, the
+        # second conv's weight update shared a kernel with the transpose of its weights that
+        # the input gradient needs, which then waited for the weights' gradient norm.
+        p, g = jax.lax.optimization_barrier((p, g))
         if o.decay_on == "all" or _leaf_name(path) in DECAYED:
             g = g + o.weight_decay * p
         norm = jnp.sqrt(jnp.sum(jnp.square(g)))

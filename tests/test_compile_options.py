@@ -1,5 +1,6 @@
-"""train.cuda_graphs: the compile options it asks for, that XLA takes them, and that the driver's
-chunk, the fleet's learner and cars and offline learning are compiled with them."""
+"""train.cuda_graphs and train.dot_merger: the compile options they ask for, that XLA takes them,
+and that the driver's chunk, the fleet's learner and cars and offline learning are compiled with
+them."""
 import dataclasses
 
 import jax
@@ -12,6 +13,7 @@ from gcgjax.driver import Runner
 from experiments.check_graphs import differences
 
 CONCURRENT = {compile_options.SCHEDULING: "CONCURRENT"}
+NO_MERGE = {compile_options.DOT_MERGER: "0"}
 
 
 def _cfg(**train):
@@ -26,10 +28,34 @@ def test_no_options_off_a_gpu():
 def test_on_a_gpu_concurrent_unless_xla_or_set_by_hand(monkeypatch):
     monkeypatch.setattr(fused, "on_gpu", lambda: True)
     monkeypatch.delenv("XLA_FLAGS", raising=False)
-    assert compile_options.for_run(_cfg()) == CONCURRENT  # the default
-    assert compile_options.for_run(_cfg(cuda_graphs="xla")) == {}
+    assert compile_options.for_run(_cfg()) == CONCURRENT  # the defaults, lanes not known
+    assert compile_options.for_run(_cfg(), 3) == {**CONCURRENT, **NO_MERGE}  # a few seeds
+    assert compile_options.for_run(_cfg(cuda_graphs="xla"), 3) == NO_MERGE
+    assert compile_options.for_run(_cfg(dot_merger="xla"), 3) == CONCURRENT
+    assert compile_options.for_run(_cfg(cuda_graphs="xla", dot_merger="xla"), 3) == {}
     monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_command_buffer_scheduling_mode=SERIALIZE")
-    assert compile_options.for_run(_cfg()) == {}  # the process's own flag wins
+    assert compile_options.for_run(_cfg(), 3) == NO_MERGE  # the process's own flag wins
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_dot_merger_threshold_mb=8")
+    assert compile_options.for_run(_cfg(), 3) == CONCURRENT
+
+
+def test_auto_turns_the_merger_off_up_to_its_lane_count_only():
+    n = compile_options.AUTO_OFF_LANES
+    auto, off, xla = _cfg(), _cfg(dot_merger="off"), _cfg(dot_merger="xla")
+    assert [compile_options.merger_off(auto, k) for k in (1, n, n + 1, None)] == [
+        True, True, False, False]
+    assert all(compile_options.merger_off(off, k) for k in (1, n + 1, None))
+    assert not any(compile_options.merger_off(xla, k) for k in (1, n + 1, None))
+
+
+def test_the_kernel_changing_passes_hold_for_a_gpu_target_on_any_host(monkeypatch):
+    """``passes`` is what a deviceless compile for a GPU (``profile_step --static``) takes."""
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(fused, "on_gpu", lambda: False)
+    assert compile_options.passes(_cfg(), 3) == NO_MERGE
+    assert compile_options.passes(_cfg(), 64) == {}
+    assert compile_options.passes(_cfg(dot_merger="off"), 64) == NO_MERGE
+    assert compile_options.passes(_cfg(dot_merger="xla"), 3) == {}
 
 
 def test_xla_takes_the_options_by_name_and_value(monkeypatch):
@@ -40,20 +66,22 @@ def test_xla_takes_the_options_by_name_and_value(monkeypatch):
     np.testing.assert_array_equal(f.compile(compile_options.for_run(_cfg()))(jnp.ones(3)), 2.0)
     with pytest.raises(Exception, match="not a valid enum value"):
         f.compile({compile_options.SCHEDULING: "CONCURENT"})
+    with pytest.raises(Exception, match="No such compile option"):
+        f.compile({compile_options.DOT_MERGER + "s": "0"})
 
 
 def test_the_driver_compiles_a_chunk_with_the_runs_options(monkeypatch):
     seen = []
 
-    def options(cfg):
-        seen.append(cfg.train.cuda_graphs)
+    def options(cfg, lanes=None):
+        seen.append((cfg.train.cuda_graphs, lanes))
         return {"xla_no_such_option": "1"}  # XLA refuses it: proof that it reached the compile
 
     monkeypatch.setattr(compile_options, "for_run", options)
-    runner = Runner(_cfg(cuda_graphs="xla"), [0])
+    runner = Runner(_cfg(cuda_graphs="xla"), [0, 1])
     with pytest.raises(Exception, match="xla_no_such_option"):
         runner.chunk(runner.init(), 2)
-    assert seen == ["xla"]
+    assert seen == [("xla", 2)]  # with its lanes a device (one CPU device here)
 
 
 def test_differences_counts_leaves_and_the_largest_gap():
@@ -66,11 +94,12 @@ def test_differences_counts_leaves_and_the_largest_gap():
 
 
 def test_jit_compiles_with_the_runs_options(monkeypatch):
-    monkeypatch.setattr(compile_options, "for_run", lambda cfg: {"xla_no_such_option": "1"})
+    monkeypatch.setattr(compile_options, "for_run",
+                        lambda cfg, lanes=None: {"xla_no_such_option": "1"})
     f = compile_options.jit(_cfg(), lambda x: 2 * x)
     with pytest.raises(Exception, match="xla_no_such_option"):
         f(jnp.ones(3))
-    monkeypatch.setattr(compile_options, "for_run", lambda cfg: {})
+    monkeypatch.setattr(compile_options, "for_run", lambda cfg, lanes=None: {})
     np.testing.assert_array_equal(compile_options.jit(_cfg(), lambda x: 2 * x)(jnp.ones(3)), 2.0)
 
 
@@ -82,9 +111,9 @@ def test_the_fleet_learner_cars_and_offline_jit_with_the_runs_options(monkeypatc
     seen = []
     real = compile_options.jit
 
-    def jit(cfg, fn, **kw):
+    def jit(cfg, fn, lanes=None, **kw):
         seen.append((cfg.train.cuda_graphs, getattr(fn, "__name__", "")))
-        return real(cfg, fn, **kw)
+        return real(cfg, fn, lanes, **kw)
 
     monkeypatch.setattr(compile_options, "jit", jit)
     cfg = _cfg(cuda_graphs="xla", env="empty_hallway")

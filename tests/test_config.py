@@ -167,4 +167,4 @@ def test_every_choice_field_rejects_a_value_outside_its_choices():
             with pytest.raises(ValueError, match=rf"`{name}`: must be one of"):
                 Config(**kw)
             checked += 1
-    assert checked == 23
+    assert checked == 24

@@ -211,7 +211,7 @@ def test_gpu_perf_script_parses_and_runs_each_phase_it_lists():
     text = script.read_text()
     listed = set(re.findall(r"^#   bash experiments/gpu_perf\.sh (\w+)", text, re.M))
     blocks = set(re.findall(r'^if \[ "\$phase" = (\w+) \]', text, re.M))
-    assert {"next", "second", "table", "cand"} <= listed
+    assert {"next", "table", "cand"} <= listed
     assert listed == blocks, (listed - blocks, blocks - listed)
     # a patch the script names is there (a kept or dropped patch is deleted, its call not)
     named = set(re.findall(r"^\s*cand_(?:seeds|check) (\w+) ", text, re.M))

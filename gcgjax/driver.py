@@ -71,7 +71,9 @@ class Runner:
         self.trainer = Trainer(cfg)
         self.mesh = sharding.seed_mesh(len(seeds), devices)
         self.sharding = sharding.seed_sharding(self.mesh)
-        keys = self.keys = np.asarray(seed_keys(seeds))
+        # What a device's program runs (the compile options may depend on it: dot_merger "auto").
+        self.lanes_per_device = len(seeds) // (1 if self.mesh is None else self.mesh.size)
+        keys = np.asarray(seed_keys(seeds))
         self.values = {k: np.asarray(v) for k, v in (values or {}).items()}
         if any(v.shape != (len(seeds),) for v in self.values.values()):
             raise ValueError(f"lane values need one entry per seed ({len(seeds)})")
@@ -87,8 +89,8 @@ class Runner:
         def chunk(c):
             return self.trainer.run_lanes(c, num_steps, values)
 
-        lanes = len(self.keys) // (1 if self.mesh is None else self.mesh.size)
-        fn = compile_options.jit(self.cfg, chunk, lanes, in_shardings=self.sharding,
+        fn = compile_options.jit(self.cfg, chunk, self.lanes_per_device,
+                                 in_shardings=self.sharding,
                                  out_shardings=self.sharding, donate_argnums=0)
         return fn.lower(spec).compile()
 

@@ -136,8 +136,9 @@ def main(argv=None) -> None:
                         "config's)")
     p.add_argument("--cuda-graphs", default=TrainConfig.cuda_graphs, choices=CUDA_GRAPHS,
                    help="how XLA orders a CUDA graph's kernels (train.cuda_graphs)")
-    p.add_argument("--dot-merger", default=TrainConfig.dot_merger, choices=DOT_MERGERS,
-                   help="whether XLA joins products sharing an operand (train.dot_merger)")
+    p.add_argument("--dot-merger", default=None, choices=DOT_MERGERS,
+                   help="whether XLA joins products sharing an operand (train.dot_merger; "
+                        "default: the config's)")
     p.add_argument("--learn-replay", default=None, choices=LEARN_REPLAYS,
                    help="which replay the updates sample (train.learn_replay; default: the "
                         "config's)")
@@ -159,7 +160,7 @@ def main(argv=None) -> None:
                                             a.eval_plan):
         ep = ep or base.train.eval_plan
         t = dataclasses.replace(base.train, eval_every=m, eval_plan=ep, cuda_graphs=a.cuda_graphs,
-                                dot_merger=a.dot_merger,
+                                dot_merger=a.dot_merger or base.train.dot_merger,
                                 learn_replay=a.learn_replay or base.train.learn_replay,
                                 **({"updates_per_step": u} if u else {}))
         cfg = dataclasses.replace(base, train=t)
@@ -167,7 +168,7 @@ def main(argv=None) -> None:
             cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, num_samples=k))
         r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
         r.update(tag=a.tag, device=dev.device_kind, variant=a.variant, eval_every=m, eval_plan=ep,
-                 cuda_graphs=a.cuda_graphs, dot_merger=a.dot_merger,
+                 cuda_graphs=a.cuda_graphs, dot_merger=cfg.train.dot_merger,
                  learn_replay=cfg.train.learn_replay,
                  compile_options=compile_options.for_run(cfg, s),
                  **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})

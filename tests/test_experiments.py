@@ -170,30 +170,34 @@ def test_candidate_patches_still_apply_to_the_tree():
 
 
 def test_bench_step_times_the_configs_eval_plan_unless_told(monkeypatch, capsys):
-    """bench_step's rows are the config's rows: without --eval-plan it times the variant's
-    train.eval_plan (a benchmark that kept its own default timed a turned-back option)."""
+    """bench_step's rows are the config's rows: without --eval-plan (--dot-merger) it times the
+    variant's train.eval_plan (train.dot_merger); a benchmark that kept its own default timed a
+    turned-back option."""
     import dataclasses
 
     from experiments import bench_step
     seen = []
 
     def fake_measure(cfg, seeds, chunk, repeats, trace, learn=True):
-        seen.append(cfg.train.eval_plan)
+        seen.append((cfg.train.eval_plan, cfg.train.dot_merger))
         return dict(updates=4, samples=1, step_ms=1.0, spread_ms=0.0, sps_seed=1.0, sps_total=1.0,
                     compile_s=0.0)
 
     real_get = bench_step.variants.get
 
-    def stream_variant(name):  # a config whose eval plan is no bench default
+    def stream_variant(name):  # a config whose eval plan and merger are no bench default
         cfg = real_get(name)
-        return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_plan="stream"))
+        return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_plan="stream",
+                                                                  dot_merger="off"))
 
     monkeypatch.setattr(bench_step, "measure", fake_measure)
     monkeypatch.setattr(bench_step.variants, "get", stream_variant)
     bench_step.main(["--seeds", "1", "--preset", "tiny"])
-    bench_step.main(["--seeds", "1", "--preset", "tiny", "--eval-plan", "batched", "apart"])
-    assert seen == ["stream", "batched", "apart"]
-    assert '"eval_plan": "stream"' in capsys.readouterr().out
+    bench_step.main(["--seeds", "1", "--preset", "tiny", "--eval-plan", "batched", "apart",
+                     "--dot-merger", "xla"])
+    assert seen == [("stream", "off"), ("batched", "xla"), ("apart", "xla")]
+    out = capsys.readouterr().out
+    assert '"eval_plan": "stream"' in out and '"dot_merger": "off"' in out
 
 
 def test_gpu_perf_script_parses_and_runs_each_phase_it_lists():

@@ -25,11 +25,12 @@ from gcgjax import fused
 SCHEDULING = "xla_gpu_command_buffer_scheduling_mode"
 _MODES = {"concurrent": "CONCURRENT", "xla": None}
 DOT_MERGER = "xla_gpu_dot_merger_threshold_mb"
-AUTO_OFF_LANES = 16
+AUTO_OFF_LANES = 8
 """The most lanes (seeds) a device for which dot_merger="auto" turns the merger off. H100,
 c2f6f5e with the merger off and each Adam step behind its own barrier (learner.py), against
-c2f6f5e: a step 7.3 % shorter at 3 seeds, 5.6 % at 8, 0.6 % at 16, 0.4 % at 32; the merger off
-alone, 6.4 % shorter at 3 and 1.2 % longer at 64 (experiments/results/perf_h100_c2f6f5e)."""
+c2f6f5e: a step 7.3 % shorter at 3 seeds, 5.6 % at 8 (perf_h100_c2f6f5e). At 16 seeds the
+merger pays again: f7a0ccc, 7.280 ms a step with XLA's merger against 7.319 off; at 3 seeds
+2.110 against 1.935 (perf_h100_f7a0ccc)."""
 
 
 def merger_off(cfg, lanes: int | None) -> bool:

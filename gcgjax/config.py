@@ -225,7 +225,7 @@ class TrainConfig:
     ``gcgjax.compile_options``): "off" keeps them apart; "xla" = XLA's default, which at a few
     seeds joins the planner's per-step heads back into one product after a concatenation of all
     the steps' hidden states, and the plan's first conv with the updates' (the plan then waits
-    for the updates' sampling); "auto" = "off" for a program of at most 16 seeds a device, else
+    for the updates' sampling); "auto" = "off" for a program of at most 8 seeds a device, else
     "xla". The same sums either way; a speed knob (H100, c2f6f5e, 3 seeds: 1.977 against 2.113
     ms a step off; 64 seeds: 26.256 against 25.943). A ``--xla_gpu_dot_merger_threshold_mb`` in
     ``XLA_FLAGS`` wins over it."""

@@ -222,3 +222,11 @@ def maybe_update_target(state: TrainState, do: jax.Array) -> TrainState:
     do = jnp.asarray(do, bool)
     target = jax.tree.map(lambda p, t: jnp.where(do, p, t), state.params, state.target_params)
     return state._replace(target_params=target, target_ready=state.target_ready | do)
+
+
+def follow_target(cfg: Config, state: TrainState, do: jax.Array) -> TrainState:
+    """``maybe_update_target`` where ``cfg`` bootstraps; else ``state`` as it is. Without a
+    bootstrap nothing reads the target, and its select would read and write a copy of every
+    parameter each env step (210 MB a step at 64 seeds, compiled for an H100; H100, f7a0ccc:
+    25.739 against 25.915 ms a step at 64 seeds, 1.938 against 1.935 at 3)."""
+    return maybe_update_target(state, do) if cfg.bootstrap else state

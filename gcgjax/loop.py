@@ -231,7 +231,7 @@ class Trainer:
         # Select, not lax.cond: under the seed vmap a cond would run both branches anyway. The
         # gate is fixed within a step, so one select after all updates is the same as one each.
         train = jax.tree.map(lambda a, b: jnp.where(gate, a, b), new, c.train)
-        train = learner.maybe_update_target(train, (c.step + 1) % t.target_update_every == 0)
+        train = learner.follow_target(cfg, train, (c.step + 1) % t.target_update_every == 0)
         return train, gate, {k: jnp.where(gate, v.mean(), 0.0) for k, v in ms.items()}
 
     def step(self, c: Carry, now=None) -> tuple[Carry, StepLog]:

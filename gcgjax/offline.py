@@ -94,7 +94,7 @@ def make_chunk(cfg: Config, view: Replay, num_updates: int):
             k_sample, k_update = jax.random.split(k)
             batch = view.sample(buf, k_sample, t.batch_size, cfg.obs_steps, cfg.prioritized)
             state, m = learner.update(cfg, state, batch, k_update)
-            state = learner.maybe_update_target(state, state.n_updates % period == 0)
+            state = learner.follow_target(cfg, state, state.n_updates % period == 0)
             return state, m["loss"]
 
         return jax.lax.scan(one, state, jax.random.split(key, num_updates))

@@ -31,7 +31,7 @@ def _plain_learn(tr: Trainer, c, replay, key):
         new, m = learner.update(cfg, train, batch, k_update)
         train = jax.tree.map(lambda a, b: jnp.where(gate, a, b), new, train)
         losses.append(m["loss"])
-    train = learner.maybe_update_target(train, (c.step + 1) % t.target_update_every == 0)
+    train = learner.follow_target(cfg, train, (c.step + 1) % t.target_update_every == 0)
     return train, jnp.where(gate, jnp.mean(jnp.stack(losses)), 0.0)
 
 

@@ -89,6 +89,16 @@ def test_target_updates_select_per_seed():
     assert bool(again.target_ready)
 
 
+def test_the_target_follows_only_where_the_config_bootstraps():
+    cfg = tiny()
+    moved = state_for(cfg, 0)._replace(params=fake_params(cfg, 1))
+    boot, plain = cfg.replace(bootstrap=True), cfg.replace(bootstrap=False)
+    u = L.follow_target(boot, moved, jnp.array(True))
+    assert bool(u.target_ready)
+    jax.tree.map(np.testing.assert_array_equal, u.target_params, moved.params)
+    assert L.follow_target(plain, moved, jnp.array(True)) is moved  # nothing reads its target
+
+
 def _toy_params():
     return {"dense": {"kernel": jnp.array([3.0, 4.0]), "bias": jnp.array([1.0, 1.0])},
             "lstm": {"alpha": jnp.array([2.0])}}

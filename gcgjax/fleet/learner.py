@@ -180,7 +180,7 @@ class LearnerCore:
                 return tr, (m["loss"], gate)
 
             train, loss = jax.lax.scan(one, train, jax.random.split(k, t.updates_per_step))
-            train = learner.maybe_update_target(train, (step + 1) % t.target_update_every == 0)
+            train = learner.follow_target(cfg, train, (step + 1) % t.target_update_every == 0)
             return train, loss
 
         steps = round0 + jnp.arange(n, dtype=jnp.int32)

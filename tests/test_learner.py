@@ -194,6 +194,7 @@ def test_leafwise_step_equals_the_flat_optax_chain_over_steps():
         state = state_for(cfg)
         flat, unravel = ravel_pytree(state.params)
         opt, opt_state = L.optimizer(cfg, state.params), state.opt_state
+        leafwise = jax.jit(partial(L._leafwise_step, cfg))  # one wrapper: traced once
         for i in range(3):
             grads = jax.grad(lambda p, i=i: L.loss_fn(cfg, p, p, state.target_ready,
                                                       batch_for(cfg, key=i),
@@ -201,8 +202,7 @@ def test_leafwise_step_equals_the_flat_optax_chain_over_steps():
             assert max(float(jnp.linalg.norm(g)) for g in jax.tree.leaves(grads)) > 0.05
             upd, opt_state = opt.update(ravel_pytree(grads)[0], opt_state, flat)
             flat = flat + upd
-            params, leaf_state = jax.jit(partial(L._leafwise_step, cfg))(state.params, grads,
-                                                                          state.opt_state)
+            params, leaf_state = leafwise(state.params, grads, state.opt_state)
             np.testing.assert_allclose(ravel_pytree(params)[0], flat, rtol=1e-6, atol=1e-7)
             jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9),
                          leaf_state, opt_state)

@@ -208,9 +208,10 @@ def test_learning_before_the_store_samples_the_replay_the_step_found():
     assert 0 < after and before == after + 1
     tr = Trainer(_cars_cfg(1, learning_starts=0, learn_replay="before_store"))
     c = jax.jit(tr.init)(seed_keys([0])[0])
+    step = jax.jit(tr.step)  # one wrapper: a bound method jitted afresh is traced afresh
     for _ in range(before + 2):
-        c, _ = jax.jit(tr.step)(c)
-    new, _ = jax.jit(tr.step)(c)
+        c, _ = step(c)
+    new, _ = step(c)
     k_learn = jax.random.split(c.key, 3)[2]
     want, updated, _ = jax.jit(tr.learn)(c, c.replay, k_learn)
     assert bool(updated)

@@ -7,6 +7,8 @@
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
 #                                                         # seeds, dql at 1 and 8
 #   bash experiments/gpu_perf.sh table [ours|dql]         # step-seeds/s at 1 3 8 16 32 64 128
+#   bash experiments/gpu_perf.sh full [MIN]               # goal 1's whole run (8e5 steps, ~26
+#                                                         # min): the same call back to back
 #   bash experiments/gpu_perf.sh packed_dql               # the packed grid group; dql at 3 16 64
 #   bash experiments/gpu_perf.sh cli_dql [MIN]            # the CLI 3-seed run; dql at 32 128
 #   bash experiments/gpu_perf.sh short [MIN]              # this tree against .base, the CLI run
@@ -211,6 +213,33 @@ if [ "$phase" = table ]; then  # goal 2's table for one variant (ours or dql), a
   # (TABLE_SEEDS overrides), one call each
   v=${2:-ours}; [ "$v" = ours ] && name=collision_nobootstrap || name=$v
   seeds_table "$name" "$v" 560 "${TABLE_SEEDS:-1 3 8 16 32 64 128}"
+fi
+if [ "$phase" = full ]; then  # goal 1's real run: the paper's 3-seed run of 8e5 steps through the
+  # CLI, ~26 minutes on an H100 (f7a0ccc: 522.5 env-steps/s per seed), past a call's 10. The first
+  # call starts it in its own session (setsid), so it outlives the call; every call (the same
+  # command, back to back: a warm machine is given back after 30 s idle) waits up to WAIT s
+  # (default 560) for it and brings back its log and progress so far. A machine is held 30
+  # minutes at most, start and compile included: MIN (default 26.5) caps the run's minutes after
+  # its compile, and it stops with a checkpoint if they run out first. It takes a session's
+  # device time.
+  run=runs/full
+  if [ ! -e "$run.pid" ]; then
+    mkdir -p runs
+    setsid nohup python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=3 --no-progress \
+      --max-minutes="${2:-26.5}" --train.checkpoint-every=200000 ${TRAIN_FLAGS:-} --out "$run" \
+      > "$run.log" 2>&1 < /dev/null &
+    echo $! > "$run.pid"
+  fi
+  pid=$(cat "$run.pid") end=$((SECONDS + ${WAIT:-560}))
+  while kill -0 "$pid" 2>/dev/null && [ $SECONDS -lt $end ]; do
+    sleep 10
+    grep -v -i "import warp\|import mujoco_warp" "$run.log" > "$OUT/train_full.txt"
+  done
+  grep -v -i "import warp\|import mujoco_warp" "$run.log" > "$OUT/train_full.txt"
+  tar czf "$OUT/runs_full.tgz" --exclude=checkpoints --exclude=tb "$run" 2>/dev/null
+  tail -4 "$OUT/train_full.txt"
+  if kill -0 "$pid" 2>/dev/null; then echo "=== full: still running (pid $pid)"; else
+    echo "=== full: ended"; fi
 fi
 if [ "$phase" = packed_dql ]; then  # the packed grid group, then dql at 3 16 64
   packed_grid 330

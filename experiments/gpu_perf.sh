@@ -16,6 +16,7 @@
 #   bash experiments/gpu_perf.sh check                    # the planner options' agreement (bf16)
 #   bash experiments/gpu_perf.sh ep                       # the eval car's plan apart / on a stream
 #   bash experiments/gpu_perf.sh packed                   # the packed grid group alone
+#   bash experiments/gpu_perf.sh packed_abc               # the grid's groups A, B, C packed
 #   bash experiments/gpu_perf.sh cars [MIN] ["1 16 256"]  # issue 12: hours per wall-minute, N cars
 #                                                         # (MIN 1.2: three runs fit one call;
 #                                                         # CLOCK=steps: env-step schedules)
@@ -277,4 +278,13 @@ fi
 
 if [ "$phase" = packed ]; then  # the grid's D-G group (16 cells x 3 seeds) as one program vs F1 x 48
   packed_grid 400
+fi
+if [ "$phase" = packed_abc ]; then  # goal 3's other three groups (4 cells x 3 seeds each, one
+  # program a group), each against its first cell with 12 seeds. With the packed phase's D-G row, the
+  # whole grid's aggregate is its 84 lanes over the sum of the four programs' step times.
+  for r in A B C; do
+    timeout 190 python3 -m experiments.bench_packed --cells ${r}0 ${r}1 ${r}2 ${r}3 \
+      --baseline ${r}0 --seeds 3 --chunk 100 --repeats 3 --tag packed-$r 2>&1 \
+      | grep -v -i "import warp\|import mujoco_warp" | tee -a "$OUT/bench_packed.txt"
+  done
 fi

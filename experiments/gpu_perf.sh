@@ -280,8 +280,9 @@ if [ "$phase" = packed ]; then  # the grid's D-G group (16 cells x 3 seeds) as o
   packed_grid 400
 fi
 if [ "$phase" = packed_abc ]; then  # goal 3's other three groups (4 cells x 3 seeds each, one
-  # program a group), each against its first cell with 12 seeds. With the packed phase's D-G row, the
-  # whole grid's aggregate is its 84 lanes over the sum of the four programs' step times.
+  # program a group), each against its first cell with 12 seeds. With the packed phase's D-G
+  # row, the whole grid's aggregate is its 84 lanes over the sum of the four programs' step
+  # times.
   for r in A B C; do
     timeout 190 python3 -m experiments.bench_packed --cells ${r}0 ${r}1 ${r}2 ${r}3 \
       --baseline ${r}0 --seeds 3 --chunk 100 --repeats 3 --tag packed-$r 2>&1 \

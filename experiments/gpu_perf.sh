@@ -47,7 +47,6 @@ export JAX_COMPILATION_CACHE_DIR="$PWD/runs/xla-cache"
   python3 -c "import jax, mujoco, flax; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'flax', flax.__version__, jax.devices())"
 } 2>&1 | grep -v warp | tee "$OUT/device.txt"
 
-CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
 bench() {  # bench TAG TIMEOUT [XLA_FLAGS] -- args...
   local tag=$1 to=$2 flags=$3; shift 4
   echo "=== $tag (XLA_FLAGS='$flags')" | tee -a "$OUT/bench.txt"

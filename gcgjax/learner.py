@@ -2,7 +2,8 @@
 
     state = init(cfg, key)
     state, metrics = update(cfg, state, batch, key)      # jit with cfg static, or close over cfg
-    state = maybe_update_target(state, do)              # do: bool[], a select (no lax.cond)
+    state = follow_target(cfg, state, do)               # do: bool[], a select (no lax.cond);
+                                                        # nothing where cfg does not bootstrap
 
 All pure functions of pytrees: jit-able and vmappable over a leading seed axis of
 ``state``/``batch``/``key`` (``jax.vmap(partial(update, cfg))``).

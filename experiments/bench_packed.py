@@ -29,7 +29,7 @@ def measure(cfgs, seeds: int, chunk: int, repeats: int) -> dict:
     """ms per env step of ``len(cfgs) * seeds`` lanes in one program (packed when > 1 config)."""
     member_of_lane = [i for i in range(len(cfgs)) for _ in range(seeds)]
     values = lanes.stack(cfgs, member_of_lane) if len(cfgs) > 1 else {}
-    tr = Trainer(cfgs[0])
+    tr = Trainer(cfgs[0], len(member_of_lane))
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(list(range(seeds)) * len(cfgs)))
     fn = compile_options.jit(cfgs[0], lambda c, v: tr.run_lanes(c, chunk, v), len(member_of_lane),
                              donate_argnums=0)

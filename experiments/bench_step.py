@@ -77,7 +77,7 @@ def build(cfg, seeds: int, chunk: int, learn: bool = True):
 
     learn=False drops the update graph from the step (as the `random` baseline does): the
     step's cost without learning, for ablations."""
-    tr = Trainer(cfg)
+    tr = Trainer(cfg, seeds)
     tr.learns = tr.learns and learn
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
     fn = compile_options.jit(cfg, lambda c: tr.run_lanes(c, chunk), seeds, donate_argnums=0)
@@ -171,6 +171,7 @@ def main(argv=None) -> None:
                  cuda_graphs=a.cuda_graphs, dot_merger=cfg.train.dot_merger,
                  learn_replay=cfg.train.learn_replay,
                  compile_options=compile_options.for_run(cfg, s),
+                 planner_kernel_used=compile_options.planner_kernel(cfg, s),
                  **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})
         print(f"{s:>5} {r['updates']:>4} {r['samples']:>6} {m:>5} {ep:>9} {r['step_ms']:>9.3f} "
               f"{r['spread_ms']:>7.3f} {r['sps_seed']:>13.1f} {r['sps_total']:>13.1f} "

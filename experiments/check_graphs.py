@@ -43,7 +43,7 @@ def differences(a, b) -> tuple[int, float]:
 
 def check(cfg, seeds: int, chunk: int) -> dict:
     """Control and option rows for ``cfg`` at ``seeds`` seeds after one chunk of filling."""
-    tr = Trainer(cfg)
+    tr = Trainer(cfg, seeds)
     carry = jax.jit(jax.vmap(tr.init))(seed_keys(range(seeds)))
     default = _compiled(tr, carry, chunk, {})
     carry, _ = default(carry)  # fills the replay, then skip learning-starts

@@ -428,7 +428,8 @@ def static_report(cfg, a) -> str:
     """Compile one chunk (for ``a.target`` if set) and count its kernels by part (``--static``)."""
     dev = gpu_targets.device(a.target) if a.target else jax.devices()[0]
     where = dev.device_kind + (" (deviceless compile)" if a.target else "")
-    tr = Trainer(cfg)
+    with gpu_targets.compiling_for(dev) if a.target else contextlib.nullcontext():
+        tr = Trainer(cfg, a.seeds)  # "auto" choices resolved as for the target's program
     carry = gpu_targets.placed(jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds))), dev)
 
     def learn_alone(c):  # one step's sampling and updates, out of the step: a faster compile
@@ -446,7 +447,8 @@ def static_report(cfg, a) -> str:
             f.write(text)
     show = lambda n: ", ".join(f"{p} {c}" for p, c in n.most_common()) + f"; total {sum(n.values())}"
     out = (f"device: {where}, jax {jax.__version__}, {a.variant}, preset {a.preset}, seeds "
-           f"{a.seeds}, planner_inputs {cfg.model.planner_inputs}, planner_dtype "
+           f"{a.seeds}, planner_kernel {tr.cfg.model.planner_kernel}, planner_inputs "
+           f"{cfg.model.planner_inputs}, planner_dtype "
            f"{cfg.model.planner_dtype}, eval_plan {cfg.train.eval_plan}, learn_replay "
            f"{cfg.train.learn_replay}, dot_merger {cfg.train.dot_merger}\n")
     if a.learn_only:
@@ -559,8 +561,8 @@ def main(argv=None) -> None:
             trace = json.load(f)
     head = (f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}, variant {a.variant}, "
             f"preset {a.preset}, seeds {a.seeds}, chunk {a.chunk}, planner_kernel "
-            f"{cfg.model.planner_kernel}, lstm_kernel {cfg.model.lstm_kernel}, planner_dtype "
-            f"{cfg.model.planner_dtype}, planner_inputs {cfg.model.planner_inputs}")
+            f"{compile_options.planner_kernel(cfg, a.seeds)}, lstm_kernel {cfg.model.lstm_kernel}, "
+            f"planner_dtype {cfg.model.planner_dtype}, planner_inputs {cfg.model.planner_inputs}")
     hlo = compiled.as_text()
     text = head + "\n" + summarize(trace, scope_map(hlo), a.chunk, wall, hlo_text=hlo)
     print(text, flush=True)

@@ -13,9 +13,17 @@ operands are ready (the same sums; only the GEMMs' shapes change). That pays whe
 bound by its chain of dependent kernels (a few seeds) and costs a little where it is bound by
 throughput, so "auto" (the default) turns the merger off only for a program of at most
 ``AUTO_OFF_LANES`` lanes a device.
+
+``model.planner_kernel`` = "auto" (the default) is resolved the same way, by ``with_lanes``
+(``Trainer`` does it for the lanes it is built for): the fused planner kernel on a GPU for a
+program of at least ``AUTO_KERNEL_LANES`` lanes a device, where the step is bound by throughput
+and the kernel's on-chip recurrence writes a fraction of the array ops' bytes; the array ops
+(with the action table) below, where the training car's plan is on the step's chain of dependent
+kernels and XLA's many small kernels spread its few observations over the whole card.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax
@@ -31,6 +39,34 @@ c2f6f5e with the merger off and each Adam step behind its own barrier (learner.p
 c2f6f5e: a step 7.3 % shorter at 3 seeds, 5.6 % at 8 (perf_h100_c2f6f5e). At 16 seeds the
 merger pays again: f7a0ccc, 7.280 ms a step with XLA's merger against 7.319 off; at 3 seeds
 2.110 against 1.935 (perf_h100_f7a0ccc)."""
+
+
+AUTO_KERNEL_LANES = 16
+"""The fewest lanes (seeds) a device for which planner_kernel="auto" takes the fused kernel (128
+sequences a program on 8 warps). H100, dd77958 (perf_h100_dd77958): 24.694 ms a step at 64 seeds
+against the array ops' 25.686 in the same session, 12.755 at 32 and 6.819 at 16 against 13.645
+and 7.254 in the session before (f7a0ccc, b5e7eb3; another H100 machine); at 3 seeds 2.133
+against 1.939, so the array ops below. 8 seeds were not timed with the kernel."""
+
+
+def planner_kernel(cfg, lanes: int | None) -> str:
+    """``cfg.model.planner_kernel`` for a program of ``lanes`` lanes a device: "pallas" or "xla"
+    ("auto": "pallas" on a GPU from ``AUTO_KERNEL_LANES`` lanes; "xla" off a GPU and where the
+    lanes are not known, as for the fleet's and offline learning's programs)."""
+    choice = cfg.model.planner_kernel
+    if choice != "auto":
+        return choice
+    return ("pallas" if fused.on_gpu() and lanes is not None and lanes >= AUTO_KERNEL_LANES
+            else "xla")
+
+
+def with_lanes(cfg, lanes: int | None):
+    """``cfg`` with its "auto" choices that change the traced program resolved for ``lanes``
+    lanes a device (``planner_kernel``); itself where there is none."""
+    kernel = planner_kernel(cfg, lanes)
+    if kernel == cfg.model.planner_kernel:
+        return cfg
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, planner_kernel=kernel))
 
 
 def merger_off(cfg, lanes: int | None) -> bool:

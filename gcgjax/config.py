@@ -56,15 +56,18 @@ class ModelConfig:
     """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at
     once (few big GEMMs; materialises f32[H, B, K, 4u]), "per_step" = inside the unrolled loop
     (more, smaller kernels; no big intermediate). Same numbers; a speed knob only."""
-    planner_kernel: Literal["auto", "pallas", "xla"] = "xla"
+    planner_kernel: Literal["auto", "pallas", "xla"] = "auto"
     """How the planner rolls the graph out over its K sequences: "pallas" = one fused GPU kernel
-    (gcgjax/fused.py: the H steps stay on chip), "xla" = array ops (``Graph.predict``), "auto" =
-    pallas on a GPU where the kernel supports the model's shapes, else xla. Same function; the
-    kernel's rounding differs (its products are TF32 on GPU unless precision is "highest").
-    Default xla: in f32 the kernel plans slower than the array ops (H100, 32-sequence blocks:
-    2.38 vs 1.68 ms for 6 plans; experiments/results/README.md); with planner_dtype bfloat16 it is
-    the fastest planner measured (1.30 ms) but misses the agreement bar: 100% same best sequence
-    on 32 frames (H100), 96.1% on 256 (CPU, interpreted)."""
+    (gcgjax/fused.py: the H steps stay on chip, the action branch and W x computed there), "xla" =
+    array ops (``Graph.predict``, with the action table where ``planner_inputs`` says), "auto"
+    (default) = pallas on a GPU for a program of at least ``compile_options.AUTO_KERNEL_LANES``
+    (16) seeds a device, else xla. Same function; the kernel's rounding differs (its products are
+    TF32 on GPU unless precision is "highest", as the direct array ops'). At 128 sequences a
+    program on 8 warps the kernel took 3.9% off the step at 64 seeds and made it 10% longer at 3
+    (H100, dd77958; experiments/results/README.md); its plans agree with the direct array ops'
+    (100% same best sequence on 32 frames, J rank correlation 1.000000; H100, 32-sequence
+    programs). With
+    planner_dtype bfloat16 it misses the agreement bar (96.1% on 256 frames, CPU, interpreted)."""
     lstm_kernel: Literal["auto", "pallas", "xla"] = "auto"
     """How the update runs the MI-LSTM unroll's two sequential loops (forward; the backward's):
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),

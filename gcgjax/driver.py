@@ -68,11 +68,12 @@ class Runner:
 
     def __init__(self, cfg, seeds: list[int], devices=None, values=None):
         self.cfg = cfg
-        self.trainer = Trainer(cfg)
         self.mesh = sharding.seed_mesh(len(seeds), devices)
         self.sharding = sharding.seed_sharding(self.mesh)
-        # What a device's program runs (the compile options may depend on it: dot_merger "auto").
+        # What a device's program runs: the compile options and the traced program may depend
+        # on it (dot_merger and planner_kernel "auto").
         self.lanes_per_device = len(seeds) // (1 if self.mesh is None else self.mesh.size)
+        self.trainer = Trainer(cfg, self.lanes_per_device)
         keys = np.asarray(seed_keys(seeds))
         self.values = {k: np.asarray(v) for k, v in (values or {}).items()}
         if any(v.shape != (len(seeds),) for v in self.values.values()):

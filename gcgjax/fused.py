@@ -46,9 +46,18 @@ def compiling_for_gpu():
         _FOR_GPU = old
 
 
-# Launch shapes (measured on an H200 with experiments/check_fused.py; see experiments/results).
-BLOCK = 32   # sequences per planner program
-WARPS = 4    # warps per planner program
+# Launch shapes, from a sweep of experiments/check_fused.py on an H100 (dd77958,
+# experiments/results/perf_h100_dd77958): 128 sequences on 8 warps planned 6 observations in
+# 1.30 ms and 128 in 13.2, against 2.55 and 40.5 at 32 on 4 (the shape before, timed on an H200);
+# 64 on 4 or 8, 128 on 4 or 16, 256 on 8 or 16 were all slower than 128 on 8.
+BLOCK = 128  # sequences per planner program
+WARPS = 8    # warps per planner program
+SMALL = (32, 4)  # (block, warps) where K is not a multiple of BLOCK
+
+
+def launch(num_sequences: int) -> tuple[int, int]:
+    """(sequences, warps) per planner program for K = ``num_sequences``."""
+    return (BLOCK, WARPS) if num_sequences % BLOCK == 0 else SMALL
 
 
 def _pow2(n: int) -> bool:
@@ -57,11 +66,11 @@ def _pow2(n: int) -> bool:
 
 def supported(cfg: Config, num_sequences: int) -> bool:
     """The kernel's shape contract: one action dimension, the paper's two-layer action branch and
-    one hidden head layer, power-of-two widths >= 16, K a multiple of the block."""
+    one hidden head layer, power-of-two widths >= 16, K a multiple of the smaller block."""
     m = cfg.model
     return (m.action_dim == 1 and len(m.action_fc) == 2 and len(m.head_fc) == 1
             and all(_pow2(w) for w in (*m.action_fc, *m.head_fc, m.lstm_units))
-            and num_sequences % BLOCK == 0)
+            and num_sequences % SMALL[0] == 0)
 
 
 def _kernel(z_ref, a_ref, w1_ref, b1_ref, w2_ref, b2_ref, wg_ref, ug_ref, al_ref, be1_ref,
@@ -143,6 +152,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     from jax.experimental import pallas as pl
 
     b, k, horizon, _ = actions.shape
+    block, warps = launch(k)
     # Triton blocks are powers of two: pad the horizon with zero actions at the end (the LSTM is
     # causal, so the first H outputs are unchanged) and drop the padded outputs.
     steps = 1 << (horizon - 1).bit_length()
@@ -163,9 +173,9 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
         return pl.BlockSpec(x.shape, lambda i, j, nd=nd: (0,) * nd)
 
     in_specs = ([pl.BlockSpec((1, 2 * u), lambda i, j: (i, 0)),
-                 pl.BlockSpec((1, steps, BLOCK), lambda i, j: (i, 0, j))]
+                 pl.BlockSpec((1, steps, block), lambda i, j: (i, 0, j))]
                 + [full(w) for w in weights])
-    out_spec = pl.BlockSpec((1, steps, BLOCK), lambda i, j: (i, 0, j))
+    out_spec = pl.BlockSpec((1, steps, block), lambda i, j: (i, 0, j))
     out_shape = jax.ShapeDtypeStruct((b, steps, k), jnp.float32)
     tf32 = cfg.model.matmul_precision != "highest"
     kernel = functools.partial(_kernel, horizon=steps, units=u, value=value, squash=squash,
@@ -173,9 +183,9 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     extra = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
-        extra["compiler_params"] = pltriton.CompilerParams(num_warps=WARPS, num_stages=1)
+        extra["compiler_params"] = pltriton.CompilerParams(num_warps=warps, num_stages=1)
     outs = pl.pallas_call(
-        kernel, grid=(b, k // BLOCK), in_specs=in_specs,
+        kernel, grid=(b, k // block), in_specs=in_specs,
         out_specs=[out_spec, out_spec] if value else out_spec,
         out_shape=[out_shape, out_shape] if value else out_shape,
         interpret=interpret, **extra)(z, acts, *weights)

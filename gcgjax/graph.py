@@ -48,7 +48,8 @@ xavier = nn.initializers.xavier_uniform()
 
 
 def kernel_on(choice: str) -> bool:
-    """A ``model.*_kernel`` choice resolved: "auto" = the Pallas kernel on a GPU, else array ops."""
+    """A ``model.lstm_kernel`` choice resolved: "auto" = the Pallas kernel on a GPU, else array
+    ops (``model.planner_kernel``'s "auto" depends on a program's lanes: ``compile_options``)."""
     if choice == "auto":
         return fused.on_gpu()
     return choice == "pallas"
@@ -473,8 +474,10 @@ class Graph:
         return combine(self.cfg, *self.net.apply(params, z, actions, method=GCGNet.heads))
 
     def uses_kernel(self, num_sequences: int) -> bool:
-        """Whether ``rollout`` runs the fused Pallas kernel (``model.planner_kernel``)."""
-        return kernel_on(self.cfg.model.planner_kernel) and fused.supported(
+        """Whether ``rollout`` runs the fused Pallas kernel (``model.planner_kernel`` "pallas";
+        "auto" is resolved for a program's lanes by ``compile_options.with_lanes``, which the
+        ``Trainer`` applies: left unresolved, it plans with array ops)."""
+        return self.cfg.model.planner_kernel == "pallas" and fused.supported(
             lanes.static(self.cfg), num_sequences)
 
     def uses_table(self, num_actions: int) -> bool:

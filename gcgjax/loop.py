@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jax.experimental import compute_on
 
 import envs
-from gcgjax import lanes, learner, planner
+from gcgjax import compile_options, lanes, learner, planner
 from gcgjax.config import Config
 from gcgjax.graph import Graph
 from gcgjax.replay import Replay, ReplayState
@@ -115,9 +115,12 @@ def _on_stream(fn, stream: str):
 
 
 class Trainer:
-    """Static parts of a run. cfg: a validated ``Config``."""
+    """Static parts of a run. cfg: a validated ``Config``; lanes: the lanes (seeds) a device of
+    the program it traces, for the "auto" choices that depend on them (``model.planner_kernel``;
+    None: not known). ``self.cfg`` has them resolved."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, lanes: int | None = None):
+        cfg = compile_options.with_lanes(cfg, lanes)
         self.cfg = cfg
         t = cfg.train
         self.env = envs.make(t.env, mode=t.env_mode, **_env_kwargs(cfg))

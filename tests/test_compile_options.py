@@ -48,6 +48,32 @@ def test_auto_turns_the_merger_off_up_to_its_lane_count_only():
     assert not any(compile_options.merger_off(xla, k) for k in (1, n + 1, None))
 
 
+def test_auto_plans_with_the_fused_kernel_from_its_lane_count_on_a_gpu(monkeypatch):
+    """planner_kernel "auto" (the default): array ops off a GPU and, on one, below
+    AUTO_KERNEL_LANES lanes a device or where the lanes are not known; the kernel from there.
+    The Trainer (and so the driver's Runner) plans with what its lanes resolve to."""
+    from gcgjax.loop import Trainer
+
+    n = compile_options.AUTO_KERNEL_LANES
+    full = variants.get("collision_nobootstrap")  # K = 4096: the kernel's shapes
+    assert full.model.planner_kernel == "auto"
+    fixed = lambda k: full.replace(model=dataclasses.replace(full.model, planner_kernel=k))
+    kernel = compile_options.planner_kernel
+    assert [kernel(full, k) for k in (1, n, 64, None)] == ["xla"] * 4  # this CPU
+    assert not Trainer(full, 64).graph.uses_kernel(4096)
+    monkeypatch.setattr(fused, "on_gpu", lambda: True)
+    assert [kernel(full, k) for k in (1, n - 1, n, 64, None)] == [
+        "xla", "xla", "pallas", "pallas", "xla"]
+    for choice in ("xla", "pallas"):
+        assert all(kernel(fixed(choice), k) == choice for k in (1, n, None))
+    assert compile_options.with_lanes(full, 3) == fixed("xla")
+    assert Trainer(full, n).graph.uses_kernel(4096)
+    assert not Trainer(full, n - 1).graph.uses_kernel(4096)
+    assert not Trainer(full).graph.uses_kernel(4096)
+    assert Runner(full, list(range(n))).trainer.cfg.model.planner_kernel == "pallas"
+    assert Runner(full, [0, 1, 2]).trainer.cfg.model.planner_kernel == "xla"
+
+
 def test_the_kernel_changing_passes_hold_for_a_gpu_target_on_any_host(monkeypatch):
     """``passes`` is what a deviceless compile for a GPU (``profile_step --static``) takes."""
     monkeypatch.delenv("XLA_FLAGS", raising=False)

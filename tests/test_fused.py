@@ -38,6 +38,21 @@ def test_kernel_outputs_equal_array_ops(name, squash):
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-5, atol=2e-5)
 
 
+def test_kernel_in_its_smaller_blocks_equals_array_ops():
+    """K not a multiple of the 128-sequence block: the kernel runs in 32-sequence programs."""
+    k = 96
+    cfg = _cfg("collision_nobootstrap", "pallas", k=k)
+    assert fused.launch(k) == fused.SMALL and fused.launch(256) == (fused.BLOCK, fused.WARPS)
+    g = Graph(cfg)
+    params = perturbed_params(cfg)
+    z = jax.random.normal(jax.random.key(5), (2, 2 * cfg.model.lstm_units))
+    acts = jax.random.uniform(jax.random.key(6), (2, k, cfg.horizon, 1), minval=-1, maxval=1)
+    assert g.uses_kernel(k)
+    np.testing.assert_allclose(np.asarray(jax.jit(g.rollout)(params, z, acts)),
+                               np.asarray(jax.jit(g.predict)(params, z, acts)),
+                               rtol=2e-5, atol=2e-5)
+
+
 def test_planner_picks_the_same_first_action_with_the_kernel():
     fast, plain = _cfg("collision_nobootstrap", "pallas"), _cfg("collision_nobootstrap", "xla")
     assert_same_plans(fast, plain, "action")

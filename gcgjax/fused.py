@@ -53,6 +53,7 @@ def compiling_for_gpu():
 BLOCK = 128  # sequences per planner program
 WARPS = 8    # warps per planner program
 SMALL = (32, 4)  # (block, warps) where K is not a multiple of BLOCK
+STAGES = 1   # Triton's software-pipelining stages for the planner's loads (untimed above 1)
 
 
 def launch(num_sequences: int) -> tuple[int, int]:
@@ -183,7 +184,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     extra = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
-        extra["compiler_params"] = pltriton.CompilerParams(num_warps=warps, num_stages=1)
+        extra["compiler_params"] = pltriton.CompilerParams(num_warps=warps, num_stages=STAGES)
     outs = pl.pallas_call(
         kernel, grid=(b, k // block), in_specs=in_specs,
         out_specs=[out_spec, out_spec] if value else out_spec,

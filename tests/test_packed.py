@@ -110,3 +110,20 @@ def test_packed_sweep_equals_separate_runs_and_resumes(tmp_path):
         again = read_progress(out / cell / "seed_1" / "progress.csv")
         assert [{k: r[k] for k in keep} for r in again] == [{k: r[k] for k in keep} for r in before]
     assert sweep.main(argv) == 0  # both finished: skipped
+
+
+@pytest.mark.parametrize("cells", [("B0", "B1", "B2", "B3"), ("D0", "E1", "F2", "G3")])
+def test_packed_lanes_trace_with_the_fused_planner_kernel(cells):
+    """From 16 lanes a device a GPU's packed program plans with the fused kernel ("auto"): with
+    the cells' decisions traced per lane (and B's bootstrap targets planned too), the paper-size
+    step still traces through it. Shapes only: a check that it builds, not of its numbers
+    (``tests/test_fused.py`` holds the kernel against the array ops)."""
+    from gcgjax.loop import Trainer, seed_keys
+
+    cfgs = [variants.get(c) for c in cells]
+    cfgs = [c.replace(model=dataclasses.replace(c.model, planner_kernel="pallas")) for c in cfgs]
+    values = lanes.stack(cfgs, list(range(len(cfgs))))
+    tr = Trainer(cfgs[0])
+    carry = jax.eval_shape(jax.vmap(tr.init), seed_keys(range(len(cfgs))))
+    jaxpr = jax.make_jaxpr(lambda c, v: tr.run_lanes(c, 2, v))(carry, values)
+    assert "pallas_call" in str(jaxpr)

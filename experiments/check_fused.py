@@ -119,8 +119,7 @@ def main(argv=None) -> None:
     p.add_argument("--candidates", nargs="*", default=list(CANDIDATES),
                    help=f"what to compare with xla (f32 array ops): {', '.join(CANDIDATES)}")
     p.add_argument("--settings", nargs="*", default=[],
-                   help="planner kernel launch shapes BLOCK:WARPS[:STAGES] to time, e.g. "
-                        "128:8 128:8:2 256:8")
+                   help="planner kernel launch shapes BLOCK:WARPS to time, e.g. 128:8 256:16")
     a = p.parse_args(argv)
     base = variants.get(a.variant)
     names = ["xla"] + [n for n in a.candidates if n != "xla"]
@@ -178,13 +177,11 @@ def main(argv=None) -> None:
         print(f"plan ({k}, {a.seeds} seeds x 2 cars, one jitted call): "
               f"{timed(cfg, g[k]):.3f} ms", flush=True)
     for s_ in a.settings:
-        shape = [int(x) for x in s_.split(":")]
-        fused.BLOCK, fused.WARPS, fused.STAGES = shape + [1] * (3 - len(shape))
+        fused.BLOCK, fused.WARPS = map(int, s_.split(":"))
         for k in [n for n in names if CANDIDATES[n][0] == "pallas"]:
             try:
-                print(f"plan ({k} BLOCK={fused.BLOCK} WARPS={fused.WARPS} "
-                      f"STAGES={fused.STAGES}): {timed(cfgs[k], Graph(cfgs[k])):.3f} ms",
-                      flush=True)
+                print(f"plan ({k} BLOCK={fused.BLOCK} WARPS={fused.WARPS}): "
+                      f"{timed(cfgs[k], Graph(cfgs[k])):.3f} ms", flush=True)
             except Exception as e:  # noqa: BLE001 - a launch shape the compiler refuses
                 print(f"plan ({k} {s_}): failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
 

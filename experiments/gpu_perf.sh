@@ -4,8 +4,6 @@
 #                                                         # the CLI run (MIN minutes, default 3)
 #   bash experiments/gpu_perf.sh kernel_lanes ["SEEDS"]   # the planner kernel against the array
 #                                                         # ops at SEEDS (default "8 16 32")
-#   bash experiments/gpu_perf.sh kernel_shapes            # the planner kernel's launch shapes
-#                                                         # and stages at 16 and 64 seeds
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
@@ -207,15 +205,6 @@ if [ "$phase" = kernel_lanes ]; then  # where planner_kernel "auto" should switc
   # one machine (dd77958's copy, H100: 2.133 against 1.939 ms at 3 seeds; 8 never timed)
   bench kernel 290 "" -- --seeds ${2:-8 16 32} --repeats 3 --chunk 50 --planner-kernel pallas
   bench arrays 290 "" -- --seeds ${2:-8 16 32} --repeats 3 --chunk 50 --planner-kernel xla
-fi
-if [ "$phase" = kernel_shapes ]; then  # the planner kernel's programs: sequences, warps and
-  # Triton's pipelining stages (dd77958, H100: 128 on 8, one stage, planned 64 seeds in 13.2 ms;
-  # stages never tried), one planning call for both cars of every seed
-  for s in 64 16; do
-    timeout 250 python3 -m experiments.check_fused --seeds $s --obs 32 --repeats 7 \
-      --candidates xla_table pallas --settings 128:8:2 128:8:3 256:8:2 128:4:2 64:4:2 2>&1 \
-      | grep -v -i "import warp\|import mujoco_warp" | tee -a "$OUT/check_fused_shapes.txt"
-  done
 fi
 if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree
   head_row

@@ -49,11 +49,11 @@ def compiling_for_gpu():
 # Launch shapes, from a sweep of experiments/check_fused.py on an H100 (dd77958,
 # experiments/results/perf_h100_dd77958): 128 sequences on 8 warps planned 6 observations in
 # 1.30 ms and 128 in 13.2, against 2.55 and 40.5 at 32 on 4 (the shape before, timed on an H200);
-# 64 on 4 or 8, 128 on 4 or 16, 256 on 8 or 16 were all slower than 128 on 8.
+# 64 on 4 or 8, 128 on 4 or 16, 256 on 8 or 16 were all slower than 128 on 8. Two or more
+# pipelining stages need 246 KB of shared memory (the H100 has 227): they do not compile.
 BLOCK = 128  # sequences per planner program
 WARPS = 8    # warps per planner program
 SMALL = (32, 4)  # (block, warps) where K is not a multiple of BLOCK
-STAGES = 1   # Triton's software-pipelining stages for the planner's loads (untimed above 1)
 
 
 def launch(num_sequences: int) -> tuple[int, int]:
@@ -184,7 +184,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     extra = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
-        extra["compiler_params"] = pltriton.CompilerParams(num_warps=warps, num_stages=STAGES)
+        extra["compiler_params"] = pltriton.CompilerParams(num_warps=warps, num_stages=1)
     outs = pl.pallas_call(
         kernel, grid=(b, k // block), in_specs=in_specs,
         out_specs=[out_spec, out_spec] if value else out_spec,

@@ -66,8 +66,8 @@ class ModelConfig:
     program on 8 warps the kernel took 3.9% off the step at 64 seeds and made it 10% longer at 3
     (H100, dd77958; experiments/results/README.md); its plans agree with the direct array ops'
     (100% same best sequence on 32 frames, J rank correlation 1.000000; H100, 32-sequence
-    programs). With
-    planner_dtype bfloat16 it misses the agreement bar (96.1% on 256 frames, CPU, interpreted)."""
+    programs). With planner_dtype bfloat16 it misses the agreement bar (96.1% on 256 frames, CPU,
+    interpreted)."""
     lstm_kernel: Literal["auto", "pallas", "xla"] = "auto"
     """How the update runs the MI-LSTM unroll's two sequential loops (forward; the backward's):
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),

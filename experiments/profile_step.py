@@ -428,17 +428,18 @@ def static_report(cfg, a) -> str:
     """Compile one chunk (for ``a.target`` if set) and count its kernels by part (``--static``)."""
     dev = gpu_targets.device(a.target) if a.target else jax.devices()[0]
     where = dev.device_kind + (" (deviceless compile)" if a.target else "")
+    # For a target, the "auto" choices resolve and Pallas kernels lower as for its GPU (not
+    # interpret mode, as on this CPU).
     with gpu_targets.compiling_for(dev) if a.target else contextlib.nullcontext():
-        tr = Trainer(cfg, a.seeds)  # "auto" choices resolved as for the target's program
-    carry = gpu_targets.placed(jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds))), dev)
+        tr = Trainer(cfg, a.seeds)
+        carry = gpu_targets.placed(jax.eval_shape(jax.vmap(tr.init), seed_keys(range(a.seeds))),
+                                   dev)
 
-    def learn_alone(c):  # one step's sampling and updates, out of the step: a faster compile
-        with jax.named_scope("learn"):
-            return jax.vmap(lambda cc: tr.learn(cc, cc.replay, cc.key)[0])(c)
+        def learn_alone(c):  # one step's sampling and updates, out of the step: a faster compile
+            with jax.named_scope("learn"):
+                return jax.vmap(lambda cc: tr.learn(cc, cc.replay, cc.key)[0])(c)
 
-    program = learn_alone if a.learn_only else (lambda c: tr.run_lanes(c, a.chunk))
-    # For a target, Pallas kernels lower for its GPU too (not interpret mode, as on this CPU).
-    with gpu_targets.compiling_for(dev) if a.target else contextlib.nullcontext():
+        program = learn_alone if a.learn_only else (lambda c: tr.run_lanes(c, a.chunk))
         # The options that change the kernels (not the CUDA graphs' order, left out here).
         text = jax.jit(program, compiler_options=compile_options.passes(cfg, a.seeds) or None
                        ).lower(carry).compile().as_text()

@@ -48,9 +48,10 @@ def compiling_for_gpu():
 
 # Launch shapes, from a sweep of experiments/check_fused.py on an H100 (dd77958,
 # experiments/results/perf_h100_dd77958): 128 sequences on 8 warps planned 6 observations in
-# 1.30 ms and 128 in 13.2, against 2.55 and 40.5 at 32 on 4 (the shape before, timed on an H200);
-# 64 on 4 or 8, 128 on 4 or 16, 256 on 8 or 16 were all slower than 128 on 8. Two or more
-# pipelining stages need 246 KB of shared memory (the H100 has 227): they do not compile.
+# 1.30 ms and 128 in 13.2, against 2.55 and 40.5 at 32 on 4 (the shape before, chosen on an
+# H200); 32 or 64 on 2, 64 on 4 or 8, 128 on 4 or 16, 256 on 8 or 16 were all slower. Two or more
+# pipelining stages ask for 246,144 bytes of shared memory, over the 232,448 a program may have
+# on an H100 (deviceless compile): they do not compile.
 BLOCK = 128  # sequences per planner program
 WARPS = 8    # warps per planner program
 SMALL = (32, 4)  # (block, warps) where K is not a multiple of BLOCK

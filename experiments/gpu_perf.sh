@@ -194,7 +194,7 @@ combo() {  # combo TIMEOUT A+B+... "SEEDS" [ARGS...]: the named candidate patche
 }
 if [ "$phase" = next ]; then  # a session's first call, most wanted first (a call cut short keeps
   # the rows before): this tree at 3, 16 and 64 seeds (H100: dd77958's 1.939 ms a step at 3;
-  # d2169b5's 6.950 and 24.508 at 16 and 64, with the planner kernel "auto" takes from 16), then
+  # d2169b5's 6.950 and 24.508 at 16 and 64, on the planner kernel that "auto" takes from 16), then
   # the CLI's 3-seed paper run for MIN minutes (goal 1 end to end; f7a0ccc: 522.5 env-steps/s
   # per seed)
   bench head 200 "" -- --seeds 3 16 64 --repeats 3 --chunk 50
@@ -203,7 +203,7 @@ fi
 if [ "$phase" = kernel_lanes ]; then  # where planner_kernel "auto" should switch to the kernel
   # (compile_options.AUTO_KERNEL_LANES, 16): the kernel and the array ops at each seed count, on
   # one machine (dd77958's copy, H100: 2.133 against 1.939 ms at 3 seeds; 8 never timed with the
-  # kernel: d2169b5's row ran past a 70 s timeout in its compile, the array ops took 3.943)
+  # kernel: d2169b5's row ran past a 70 s timeout before it printed; the array ops took 3.943)
   bench kernel 290 "" -- --seeds ${2:-8 16 32} --repeats 3 --chunk 50 --planner-kernel pallas
   bench arrays 290 "" -- --seeds ${2:-8 16 32} --repeats 3 --chunk 50 --planner-kernel xla
 fi

@@ -6,6 +6,8 @@
 #                                                         # ops at SEEDS (default "8 16 32")
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
 #                                                         # a triton_gemm_any row)
+#   bash experiments/gpu_perf.sh cand64                   # this tree, then each candidate, at
+#                                                         # 64, 128 and 3 seeds (CAND_SEEDS)
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
 #                                                         # seeds, dql at 1 and 8
 #   bash experiments/gpu_perf.sh table [ours|dql]         # step-seeds/s at 1 3 8 16 32 64 128
@@ -213,6 +215,13 @@ if [ "$phase" = cand ]; then  # the candidate patches alone, against this tree
   # U h products and their gate epilogue one kernel a recurrence step instead of two
   row3 tga-3 70 "--xla_gpu_triton_gemm_any=true"
   candidates 150
+fi
+if [ "$phase" = cand64 ]; then  # the tree and each candidate patch where the step is bound by
+  # throughput (64 and 128 seeds: the tree's 128-seed row with the kernel is goal 2's, never timed)
+  # and at 3 (goal 1's step), one call (~500 s on an H100: ~60 s of compile a row)
+  CAND_SEEDS=${CAND_SEEDS:-64 128 3}
+  bench head 250 "" -- --seeds $CAND_SEEDS --repeats 3 --chunk 50
+  candidates 250
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8
   profile 64 130

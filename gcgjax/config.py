@@ -83,7 +83,8 @@ class ModelConfig:
     "float32" = as the updates. With the table (planner_inputs) only U h is bf16 (below).
     Training is always f32. A speed knob whose agreement with f32 is measured
     (``experiments/check_fused.py``: same first action, J's rank correlation; only the table's
-    bf16 comes near the bar)."""
+    bf16 comes near the bar; ``experiments/check_bf16_products.py``: the kernel's arithmetic with
+    only U h, only W x, or the action branch and W x in bf16 misses it on 1024 frames)."""
     planner_inputs: Literal["auto", "direct", "table"] = "auto"
     """How the planner's rollout computes the LSTM inputs W x(a) of its K x H actions: "direct" =
     the action branch and W as GEMMs over all of them (as the updates); "auto" (default) = the

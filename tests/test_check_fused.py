@@ -50,3 +50,26 @@ def test_agreement_of_known_j():
     assert same == 0.5
     assert np.isclose(rmin, 0.8) and np.isclose(rmean, 0.8)  # 1 - 6 * 2 / (4 * 15): one swap
     assert np.isclose(lost, 1.0 / j_ref[0].std())
+
+
+def test_bf16_products_emulation_is_the_planner_rollout_in_f32():
+    """experiments.check_bf16_products computes the graph's planner outputs (the array-op path,
+    f32 on a CPU) when no product is rounded, and rounding one product's operands moves them."""
+    import dataclasses
+
+    from experiments.check_bf16_products import FORMS, rollout
+    from gcgjax import variants
+    from gcgjax.graph import Graph
+
+    base = variants.get("collision_nobootstrap")
+    cfg = dataclasses.replace(base, model=dataclasses.replace(
+        base.model, planner_kernel="xla", planner_inputs="direct", matmul_precision="highest"))
+    graph = Graph(cfg)
+    params = graph.init(jax.random.key(0))
+    z = jax.random.normal(jax.random.key(1), (2, 2 * cfg.model.lstm_units))
+    acts = jax.random.uniform(jax.random.key(2), (2, 64, cfg.horizon, 1), minval=-1, maxval=1)
+    want = np.asarray(graph.rollout(params, z, acts))
+    got = np.asarray(rollout(cfg, params, z, acts, FORMS["f32"]))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    low = np.asarray(rollout(cfg, params, z, acts, FORMS["wx_bf16"]))
+    assert np.abs(low - want).max() > 1e-5

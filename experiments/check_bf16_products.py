@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.check_fused import _frames, agreement, tf32
+from experiments.check_fused import _frames, agreement, noisy_params, tf32
 from gcgjax import fused, variants
 from gcgjax.graph import FORGET_BIAS, Graph, combine
 from gcgjax.targets import objective
@@ -84,12 +84,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     cfg = variants.get(a.variant)
     graph = Graph(cfg)
-    # As check_fused: initial params with noise, so that every term is non-zero.
-    params = graph.init(jax.random.key(0))
-    leaves, tree = jax.tree.flatten(params)
-    ks = jax.random.split(jax.random.key(2), len(leaves))
-    params = jax.tree.unflatten(tree, [x + 0.05 * jax.random.normal(k, x.shape)
-                                       for x, k in zip(leaves, ks)])
+    params = noisy_params(graph)
     z = jax.jit(graph.encode)(params, _frames(a.obs))
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, cfg.horizon, 1),
                               minval=-1, maxval=1)

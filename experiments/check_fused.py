@@ -94,6 +94,16 @@ CANDIDATES = {  # name: (planner_kernel, planner_dtype, planner_inputs); "xla" i
     "xla_table": ("xla", "float32", "table"), "xla_table_bf16": ("xla", "bfloat16", "table")}
 
 
+def noisy_params(graph: Graph) -> dict:
+    """The graph's initial params (key 0) with N(0, 0.05²) noise added (key 2), so that every
+    term of the rollout is non-zero: the params the agreement checks plan with."""
+    params = graph.init(jax.random.key(0))
+    leaves, tree = jax.tree.flatten(params)
+    ks = jax.random.split(jax.random.key(2), len(leaves))
+    return jax.tree.unflatten(tree, [x + 0.05 * jax.random.normal(k, x.shape)
+                                     for x, k in zip(leaves, ks)])
+
+
 def agreement(j: np.ndarray, j_ref: np.ndarray) -> tuple[float, float, float, float]:
     """(fraction with the same best sequence, min and mean Spearman rank correlation of J over
     the K sequences, the most reference J lost by the candidate's choice in units of the
@@ -129,11 +139,7 @@ def main(argv=None) -> None:
                                         planner_inputs=CANDIDATES[n][2]),
         planner=dataclasses.replace(base.planner, num_samples=a.samples)) for n in names}
     g = {k: Graph(c) for k, c in cfgs.items()}
-    params = g["xla"].init(jax.random.key(0))
-    leaves, tree = jax.tree.flatten(params)
-    ks = jax.random.split(jax.random.key(2), len(leaves))
-    params = jax.tree.unflatten(tree, [x + 0.05 * jax.random.normal(k, x.shape)
-                                       for x, k in zip(leaves, ks)])
+    params = noisy_params(g["xla"])
     obs = _frames(a.obs)
     z = jax.jit(g["xla"].encode)(params, obs)
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, base.horizon, 1),

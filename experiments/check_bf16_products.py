@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.check_fused import _frames, agreement, noisy_params, tf32
+from experiments.check_fused import agreement, frames, noisy_params, tf32
 from gcgjax import fused, variants
 from gcgjax.graph import FORGET_BIAS, Graph, combine
 from gcgjax.targets import objective
@@ -52,7 +52,8 @@ def rollout(cfg, params: dict, z: jax.Array, actions: jax.Array, form: dict) -> 
 
     z: f32[B, 2u]; actions: f32[B, K, H, 1]. Collision models with the unsquashed cell (the
     kernel's other options are not emulated)."""
-    assert cfg.output == "collision" and cfg.model.lstm_squash != "tanh"
+    if cfg.output != "collision" or cfg.model.lstm_squash == "tanh":
+        raise ValueError("the emulation covers collision models with the unsquashed cell only")
     (w1, b1, w2, b2, wg, ug, al, be1, be2, bias,
      hw1, hb1, hw2, hb2) = fused._kernel_weights(cfg, params)
     branch, wx_of, uh_of, head = (_product(form[p]) for p in PRODUCTS)
@@ -85,7 +86,7 @@ def main(argv=None) -> None:
     cfg = variants.get(a.variant)
     graph = Graph(cfg)
     params = noisy_params(graph)
-    z = jax.jit(graph.encode)(params, _frames(a.obs))
+    z = jax.jit(graph.encode)(params, frames(a.obs))
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, cfg.horizon, 1),
                               minval=-1, maxval=1)
     n = 8  # frames a call

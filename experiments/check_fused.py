@@ -31,7 +31,7 @@ FRAMES_PER_CALL = 32
 """Frames a rollout call takes: K x H x 4u floats of each at once stay small."""
 
 
-def _frames(n: int) -> jax.Array:
+def frames(n: int) -> jax.Array:
     """n observations from a car driving the cluttered hallway with random steering."""
     env = envs.make("cluttered_hallway", mode="reset")
     s = env.reset(jax.random.key(0))
@@ -140,7 +140,7 @@ def main(argv=None) -> None:
         planner=dataclasses.replace(base.planner, num_samples=a.samples)) for n in names}
     g = {k: Graph(c) for k, c in cfgs.items()}
     params = noisy_params(g["xla"])
-    obs = _frames(a.obs)
+    obs = frames(a.obs)
     z = jax.jit(g["xla"].encode)(params, obs)
     acts = jax.random.uniform(jax.random.key(3), (a.obs, a.samples, base.horizon, 1),
                               minval=-1, maxval=1)

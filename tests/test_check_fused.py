@@ -58,6 +58,7 @@ def test_bf16_products_emulation_is_the_planner_rollout_in_f32():
     import dataclasses
 
     from experiments.check_bf16_products import FORMS, rollout
+    from experiments.check_fused import noisy_params
     from gcgjax import variants
     from gcgjax.graph import Graph
 
@@ -65,7 +66,7 @@ def test_bf16_products_emulation_is_the_planner_rollout_in_f32():
     cfg = dataclasses.replace(base, model=dataclasses.replace(
         base.model, planner_kernel="xla", planner_inputs="direct", matmul_precision="highest"))
     graph = Graph(cfg)
-    params = graph.init(jax.random.key(0))
+    params = noisy_params(graph)  # every term non-zero
     z = jax.random.normal(jax.random.key(1), (2, 2 * cfg.model.lstm_units))
     acts = jax.random.uniform(jax.random.key(2), (2, 64, cfg.horizon, 1), minval=-1, maxval=1)
     want = np.asarray(graph.rollout(params, z, acts))

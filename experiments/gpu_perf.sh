@@ -86,6 +86,7 @@ cli_run() {  # cli_run MIN VARIANT: the paper's 3-seed run through the CLI for M
     --train.checkpoint-every=800000 --out "runs/$2" 2>&1 | grep -v -i warp \
     | tee "$OUT/train_$2.txt"
   tar czf "$OUT/runs_$2.tgz" --exclude=checkpoints --exclude=tb "runs/$2"
+  python3 -m experiments.run_gaps "runs/$2/seed_0/progress.csv" 2>&1 | tee "$OUT/gaps_$2.txt"
 }
 if [ "$phase" = cars ]; then  # issue 12: N training cars per learner, one seed, MIN minutes each
   # CLOCK=transitions (default): the schedules count transitions, so every N explores alike per
@@ -256,6 +257,7 @@ if [ "$phase" = full ]; then  # goal 1's real run: the paper's 3-seed run of 8e5
   done
   grep -v -i "import warp\|import mujoco_warp" "$run.log" > "$OUT/train_full.txt"
   tar czf "$OUT/runs_full.tgz" --exclude=checkpoints --exclude=tb "$run" 2>/dev/null
+  python3 -m experiments.run_gaps "$run/seed_0/progress.csv" > "$OUT/gaps_full.txt" 2>&1
   tail -4 "$OUT/train_full.txt"
   if kill -0 "$pid" 2>/dev/null; then echo "=== full: still running (pid $pid)"; else
     echo "=== full: ended"; fi

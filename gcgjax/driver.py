@@ -7,7 +7,10 @@ in the decisions of ``gcgjax.lanes.TRACED`` as one program: lanes = (run, seed) 
 together, each run writing its own folder exactly as ``run`` would (config.json, seed_<s>/,
 checkpoints/ of its own seeds).
 
-A log row (and a checkpoint) is written every ``train.chunk_steps`` env steps. The first row of a
+A log row is written every ``train.chunk_steps`` env steps and a checkpoint every
+``train.checkpoint_every``. The device runs the next row while the host writes a row's logs (the
+next call is started first, except after a row that saves: its carry is copied to the host, then
+donated); a checkpoint's files are written in the background. The first row of a
 process is run as a few short calls of the same scanned step, so a rate and an ETA appear seconds
 after compiling (the full-size chunk compiles next, in the foreground: a compile thread would delay
 or abort a prompt exit); the row's numbers are those of one full chunk (the same step repeated).
@@ -42,15 +45,19 @@ def checkpoint_manager(out: Path):
     import orbax.checkpoint as ocp
 
     # Orbax writes each step to a temporary directory and renames it when complete, so a kill
-    # during a save leaves the previous checkpoint as the latest usable one.
-    opts = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False)
+    # during a save leaves the previous checkpoint as the latest usable one. Saves are async: a
+    # save waits only for the copy to the host, the files are written while the run goes on.
+    opts = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=True)
     return ocp.CheckpointManager(out.resolve() / "checkpoints", options=opts)
 
 
-def save(mngr, step: int, carry) -> None:
+def save(mngr, step: int, carry, wait: bool = True) -> None:
+    """Checkpoint ``carry`` at ``step``. wait=False returns once it is copied to the host (the
+    carry may then be donated); ``mngr.wait_until_finished()`` waits for the files."""
     import orbax.checkpoint as ocp
     mngr.save(step, args=ocp.args.StandardSave(carry))
-    mngr.wait_until_finished()
+    if wait:
+        mngr.wait_until_finished()
 
 
 def restore(mngr, step: int, template):
@@ -292,34 +299,47 @@ def run_packed(members: list[Member]) -> int:
 
     def save_all(step):
         if len(members) == 1:  # the whole carry: no sliced copy of its replay
-            return save(mngrs[0], step, carry)
+            return save(mngrs[0], step, carry, wait=False)
         for mg, sl in zip(mngrs, parts_of):
-            save(mg, step, jax.tree.map(lambda x: x[sl], carry))
+            save(mg, step, jax.tree.map(lambda x: x[sl], carry), wait=False)
+
+    def launch(carry, k):
+        """Start ``k`` steps from ``carry`` (donated); nothing waits: (carry, logs, start time)."""
+        if not runner.has_compiled(k):
+            say(f"gcgjax: compiling the {k}-step chunk ...")
+        fn = runner.compiled(carry, k)
+        t0 = time.perf_counter()
+        return (*fn(carry), t0)
+
+    def finish(launched, done_before):
+        """Wait for a launched call: (carry, host logs, seconds), or None when a loss is not
+        finite (said, with the step and the last good checkpoint)."""
+        new_carry, logs, t0 = launched
+        logs = sharding.gather(logs)
+        seconds = time.perf_counter() - t0
+        if not (np.isfinite(logs.loss).all() and np.isfinite(logs.grad_norm).all()):
+            bad = int(np.argmax(~np.isfinite(logs.loss).all(axis=0)))
+            where = ", ".join(str(m.out / "checkpoints") for m in members)
+            say(f"error: non-finite loss at env step {done_before + bad + 1}; stopping. The last "
+                f"good checkpoint (step {last_ckpt}) is kept in {where}.", file=sys.stderr)
+            return None
+        return new_carry, logs, seconds
 
     step, wall0, last_ckpt = start, time.perf_counter(), start
+    ahead = None  # the next row's call, started before this row's logs are written
     try:
         with StopRequest() as stop:
             while step < t.total_steps:
                 n = min(t.chunk_steps, t.total_steps - step)
                 calls = [first] * (n // first) if step == start and first < n else [n]
                 parts, run_s = [], 0.0
-                if not runner.has_compiled(calls[0]):
-                    say(f"gcgjax: compiling the {calls[0]}-step chunk ...")
                 for i, k in enumerate(calls):
-                    fn = runner.compiled(carry, k)
-                    t0 = time.perf_counter()
-                    new_carry, logs = fn(carry)
-                    logs = sharding.gather(logs)
-                    run_s += time.perf_counter() - t0
-                    if not (np.isfinite(logs.loss).all() and np.isfinite(logs.grad_norm).all()):
-                        done_before = step + sum(calls[:i])
-                        bad = int(np.argmax(~np.isfinite(logs.loss).all(axis=0)))
-                        where = ", ".join(str(m.out / "checkpoints") for m in members)
-                        say(f"error: non-finite loss at env step {done_before + bad + 1}; "
-                            f"stopping. The last good checkpoint (step {last_ckpt}) is kept in "
-                            f"{where}.", file=sys.stderr)
+                    got = finish(ahead or launch(carry, k), step + sum(calls[:i]))
+                    ahead = None
+                    if got is None:
                         return 3
-                    carry = new_carry
+                    carry, logs, seconds = got
+                    run_s += seconds
                     parts.append(logs)
                     if step == start and i == 0:
                         _first_rate(say, backend, k, run_s, t.total_steps - start - k,
@@ -331,6 +351,13 @@ def run_packed(members: list[Member]) -> int:
                 logs = _concat(parts)
                 step += n
                 sps = n / max(run_s, 1e-9)
+                out_of_time = (opts.max_minutes is not None
+                               and time.perf_counter() - wall0 > 60 * opts.max_minutes)
+                crossed = step // t.checkpoint_every > (step - n) // t.checkpoint_every
+                stopping = stop.signum is not None
+                saving = crossed or step == t.total_steps or out_of_time or stopping
+                if not saving:  # the device runs the next row while the host logs this one
+                    ahead = launch(carry, min(t.chunk_steps, t.total_steps - step))
                 if lead:
                     clock = runner.trainer.clock(step)
                     extra = dict(epsilon=float(schedule(cfg.explore.epsilon, clock)),
@@ -351,11 +378,7 @@ def run_packed(members: list[Member]) -> int:
                     if bar is not None:
                         bar.update(n)
                         bar.set_postfix_str(f"{sps:,.0f} env-steps/s/seed, eval {ev:.1f} m")
-                out_of_time = (opts.max_minutes is not None
-                               and time.perf_counter() - wall0 > 60 * opts.max_minutes)
-                crossed = step // t.checkpoint_every > (step - n) // t.checkpoint_every
-                stopping = stop.signum is not None
-                if crossed or step == t.total_steps or out_of_time or stopping:
+                if saving:
                     save_all(step)
                     last_ckpt = step
                     if bar is None:
@@ -373,6 +396,8 @@ def run_packed(members: list[Member]) -> int:
                         f"(checkpoint saved); continue with: {resume_hint}")
                     break
     finally:
+        for mg in mngrs:  # the last save's files complete, whatever ended the run
+            mg.wait_until_finished()
         if bar is not None:
             bar.close()
             bar = None

@@ -367,3 +367,62 @@ def test_help_lists_run_options_and_config_fields_with_choices(capsys):
     assert "{random_shooting,cem}" in out and "(default: collision)" in out
     assert main(["--variant=dql", "--help"]) == 0  # defaults shown are the variant's
     assert "(default: value)" in capsys.readouterr().out
+
+
+def test_the_next_row_runs_while_the_host_logs_this_one(tmp_path, monkeypatch):
+    """The host writes a row's logs after starting the next row's call (so the device is not idle
+    while it logs), except where the row ends in a checkpoint: its carry is saved first."""
+    from gcgjax import driver
+    events = []
+    compiled, write = driver.Runner.compiled, driver.ProgressLog.write
+
+    def spy_compiled(self, carry, k):
+        fn = compiled(self, carry, k)
+
+        def call(c):
+            events.append(f"start {k}")
+            return fn(c)
+        return call
+
+    def spy_write(self, step, *a, **kw):
+        events.append(f"log {step}")
+        return write(self, step, *a, **kw)
+
+    def spy_save(mngr, step, carry, wait=True):
+        events.append(f"save {step}")
+        return save(mngr, step, carry, wait)
+
+    save = driver.save
+    monkeypatch.setattr(driver.Runner, "compiled", spy_compiled)
+    monkeypatch.setattr(driver.ProgressLog, "write", spy_write)
+    monkeypatch.setattr(driver, "save", spy_save)
+    out = tmp_path / "run"
+    assert main([*TINY, "--seeds=1", f"--out={out}", "--train.chunk-steps=50",
+                 "--train.checkpoint-every=100", "--horizon=4"]) == 0
+    # The first row is five short calls (a rate within seconds), then rows of 50 steps.
+    assert events == ["start 10"] * 5 + [
+        "start 50", "log 50", "log 100", "save 100",
+        "start 50", "start 50", "log 150", "log 200", "save 200"]
+    from gcgjax.driver import checkpoint_manager
+    assert checkpoint_manager(out).latest_step() == 200  # the async save completed before exit
+
+
+def test_an_async_save_keeps_its_values_when_the_carry_is_donated_next(tmp_path):
+    """The loop saves without waiting for the files and then donates the carry to the next
+    call: the checkpoint holds the values saved, not what the buffers hold later."""
+    import jax
+    import jax.numpy as jnp
+
+    from gcgjax import driver
+    mngr = driver.checkpoint_manager(tmp_path)
+    carry = {"a": jnp.arange(2_000_000, dtype=jnp.float32), "b": jnp.ones((3, 7), jnp.int32)}
+    driver.save(mngr, 5, carry, wait=False)
+    overwrite = jax.jit(lambda c: jax.tree.map(lambda v: v * 0 - 7, c), donate_argnums=0)
+    for _ in range(3):
+        carry = overwrite(carry)
+    jax.block_until_ready(carry)
+    mngr.wait_until_finished()
+    back = driver.restore(mngr, 5, carry)
+    np.testing.assert_array_equal(np.asarray(back["a"]), np.arange(2_000_000, dtype=np.float32))
+    np.testing.assert_array_equal(np.asarray(back["b"]), np.ones((3, 7), np.int32))
+    assert np.asarray(carry["a"])[0] == -7

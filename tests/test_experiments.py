@@ -222,3 +222,15 @@ def test_gpu_perf_script_parses_and_runs_each_phase_it_lists():
     named |= {n for c in re.findall(r"^\s*combo \d+ ([\w+]+) ", text, re.M) for n in c.split("+")}
     have = {p.stem for p in (script.parent / "candidates").glob("*.patch")}
     assert named <= have, named - have
+
+
+def test_run_gaps_splits_wall_time_into_calls_and_gaps():
+    from experiments.run_gaps import gaps
+    # Rows of 100 steps: calls of 1 s (100 steps/s); 0.1 s of host time before each row after
+    # the first, and 5 s more before the third (the second row's save): wall_s 1, 2.1, 8.2, 9.3.
+    rows = [dict(step=str(s), wall_s=str(w), steps_per_s="100")
+            for s, w in ((100, 1.0), (200, 2.1), (300, 8.2), (400, 9.3))]
+    g = gaps(rows)
+    assert g["steps"] == 400 and g["call_s"] == pytest.approx(4.0)
+    assert g["gap_s"] == pytest.approx(5.3) and g["largest"][0] == (300, pytest.approx(5.1))
+    assert g["end_to_end"] == pytest.approx(400 / 9.3) and g["in_calls"] == pytest.approx(100)

@@ -358,10 +358,10 @@ def run_packed(members: list[Member]) -> int:
                 saving = crossed or step == t.total_steps or out_of_time or stopping
                 if not saving:  # the device runs the next row while the host logs this one
                     ahead = launch(carry, min(t.chunk_steps, t.total_steps - step))
-                if lead:
-                    clock = runner.trainer.clock(step)
-                    extra = dict(epsilon=float(schedule(cfg.explore.epsilon, clock)),
-                                 sigma=float(schedule(cfg.explore.gaussian_sigma, clock)))
+                if lead:  # host work only: a device op would queue behind the next row's call
+                    clock = runner.trainer.clock(step, np)
+                    extra = dict(epsilon=float(schedule(cfg.explore.epsilon, clock, np)),
+                                 sigma=float(schedule(cfg.explore.gaussian_sigma, clock, np)))
                     wall = time.perf_counter() - wall0
                     for log, sl in zip(logs_of, parts_of):
                         log.write(step, type(logs)(*(x[sl] for x in logs)), extra, wall, sps)

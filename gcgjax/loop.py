@@ -153,12 +153,12 @@ class Trainer:
             step=jnp.zeros((), jnp.int32),
         )
 
-    def clock(self, step):
+    def clock(self, step, xp=jnp):
         """What the schedules read at env step ``step`` (int or i32[]): the step, or the
         transitions stored before it (``train.schedule_clock``; f32, as thousands of cars times
-        the paper's 8e5 steps overflow int32)."""
+        the paper's 8e5 steps overflow int32). ``xp=np``: on the host."""
         if self.cfg.train.schedule_clock == "transitions":
-            return jnp.asarray(step, jnp.float32) * self.cars
+            return xp.asarray(step, xp.float32) * xp.float32(self.cars)
         return step
 
     def eval_turn(self, now) -> jax.Array | None:

@@ -96,24 +96,26 @@ def random_plan(cfg: Config, batch: int, key: jax.Array) -> PlanResult:
     return PlanResult(seq[:, 0], seq, jnp.zeros((batch,)))
 
 
-def schedule(points, step) -> jax.Array:
+def schedule(points, step, xp=jnp) -> jax.Array:
     """Piecewise-linear in ``step`` through ``points`` = ((step, value), ...), constant outside.
 
     ``jnp.interp``'s arithmetic (compiled, bit for bit), with the segment found by comparing the
     step with the handful of static points: ``jnp.interp``'s search is a device while loop in the
     compiled step (two a step, with the loop's own launches and, on a GPU, outside CUDA graphs
-    unless XLA captures while loops)."""
+    unless XLA captures while loops). ``xp=np``: the same f32 arithmetic on the host, for the
+    driver's logs (an eager device op there would queue behind the running chunk)."""
     xs = np.asarray([float(s) for s, _ in points], np.float32)
     ys = np.asarray([float(v) for _, v in points], np.float32)
-    x = jnp.asarray(step, jnp.float32)
+    x = xp.asarray(step, xp.float32)
     if len(xs) == 1:
-        return jnp.broadcast_to(jnp.asarray(ys[0]), x.shape)
-    i = jnp.clip(jnp.sum(x[..., None] >= xs, axis=-1), 1, len(xs) - 1)  # searchsorted, "right"
-    xs, ys = jnp.asarray(xs), jnp.asarray(ys)
+        return xp.broadcast_to(xp.asarray(ys[0]), x.shape)
+    i = xp.clip(xp.sum(x[..., None] >= xs, axis=-1), 1, len(xs) - 1)  # searchsorted, "right"
+    xs, ys = xp.asarray(xs), xp.asarray(ys)
     dx, df, delta = xs[i] - xs[i - 1], ys[i] - ys[i - 1], x - xs[i - 1]
-    flat = jnp.abs(dx) <= np.spacing(np.finfo(np.float32).eps)
-    f = jnp.where(flat, ys[i - 1], ys[i - 1] + (delta / jnp.where(flat, 1.0, dx)) * df)
-    return jnp.where(x < xs[0], ys[0], jnp.where(x > xs[-1], ys[-1], f))
+    flat = xp.abs(dx) <= np.spacing(np.finfo(np.float32).eps)
+    one = xp.asarray(1.0, xp.float32)  # numpy would widen a Python float's where to f64
+    f = xp.where(flat, ys[i - 1], ys[i - 1] + (delta / xp.where(flat, one, dx)) * df)
+    return xp.where(x < xs[0], ys[0], xp.where(x > xs[-1], ys[-1], f))
 
 
 def explore(cfg: Config, action: jax.Array, env_step, key: jax.Array) -> jax.Array:

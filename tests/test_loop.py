@@ -124,7 +124,9 @@ def test_the_transitions_clock_ends_the_random_phase_cars_times_sooner():
         tr = Trainer(_cars_cfg(4, schedule_clock=clock))
         assert tr.clock(5) == (5 if clock == "steps" else 20)
         if clock == "transitions":  # 8,192 cars x 8e5 steps: past int32, not wrapped negative
-            assert float(Trainer(_cars_cfg(8192, schedule_clock=clock)).clock(800_000)) > 6e9
+            big = Trainer(_cars_cfg(8192, schedule_clock=clock))
+            assert float(big.clock(800_000)) > 6e9
+            assert big.clock(800_000, np) == np.asarray(big.clock(800_000))  # the logs' host twin
         c = jax.jit(tr.init)(seed_keys([0])[0])._replace(step=jax.numpy.int32(5))
         key = jax.random.PRNGKey(3)
         got, _, _ = jax.jit(tr.act)(c, key)

@@ -100,6 +100,14 @@ def test_schedule_is_jnp_interp_bit_for_bit_without_a_loop():
                                   np.full(steps.shape, np.float32(0.3)))
     hlo = jax.jit(lambda s: P.schedule(pts, s)).lower(jnp.float32(3.0)).as_text()
     assert "while" not in hlo   # (jnp.interp's searchsorted lowers to one, in jax 0.10)
+    # On the host (the driver's logs), numpy gives jax's op-by-op f32 values bit for bit (what
+    # the logs read before), and the compiled ones to f32 rounding (XLA fuses the arithmetic).
+    host = np.stack([P.schedule(pts, s, np) for s in np.asarray(steps)])
+    assert host.dtype == np.float32
+    np.testing.assert_array_equal(host, np.asarray(P.schedule(pts, steps)))
+    np.testing.assert_allclose(host, np.asarray(jax.jit(lambda s: P.schedule(pts, s))(steps)),
+                               rtol=1e-6)
+    assert P.schedule(((5, 0.3),), 7, np) == np.float32(0.3)
 
 
 def test_explore():

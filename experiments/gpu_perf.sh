@@ -80,10 +80,12 @@ packed_grid() {  # packed_grid TIMEOUT: the grid's D-G group (16 cells x 3 seeds
     --tag packed-dg 2>&1 | grep -v -i warp | tee -a "$OUT/bench_packed.txt"
 }
 cli_run() {  # cli_run MIN VARIANT: the paper's 3-seed run through the CLI for MIN minutes
-  # (--max-minutes counts from the end of the compile; the cap leaves it that and the last chunk)
+  # (--max-minutes counts from the end of the compile; the cap leaves it that and the last chunk).
+  # Checkpoints at the CLI's default interval, as a user's run saves them; before 2026-12-24
+  # this passed --train.checkpoint-every=800000. CKPT_EVERY=N sets another.
   timeout -k 20 $(awk "BEGIN{print int($1 * 60 + 110)}") python3 -m gcgjax.train \
     --variant="$2" --seeds=3 --no-progress ${TRAIN_FLAGS:-} --max-minutes="$1" \
-    --train.checkpoint-every=800000 --out "runs/$2" 2>&1 | grep -v -i warp \
+    ${CKPT_EVERY:+--train.checkpoint-every=$CKPT_EVERY} --out "runs/$2" 2>&1 | grep -v -i warp \
     | tee "$OUT/train_$2.txt"
   tar czf "$OUT/runs_$2.tgz" --exclude=checkpoints --exclude=tb "runs/$2"
   python3 -m experiments.run_gaps "runs/$2/seed_0/progress.csv" 2>&1 | tee "$OUT/gaps_$2.txt"
@@ -235,18 +237,19 @@ if [ "$phase" = table ]; then  # goal 2's table for one variant (ours or dql), a
   seeds_table "$name" "$v" 560 "${TABLE_SEEDS:-1 3 8 16 32 64 128}"
 fi
 if [ "$phase" = full ]; then  # goal 1's real run: the paper's 3-seed run of 8e5 steps through the
-  # CLI, ~26 minutes on an H100 (f7a0ccc: 522.5 env-steps/s per seed), past a call's 10. The first
+  # CLI, ~27 minutes on an H100 (6107291: 770,000 steps in 26.5 min), past a call's 10. The first
   # call starts it in its own session (setsid), so it outlives the call; every call (the same
   # command, back to back: a warm machine is given back after 30 s idle) waits up to WAIT s
   # (default 560) for it and brings back its log and progress so far. A machine is held 30
   # minutes at most, start and compile included: MIN (default 26.5) caps the run's minutes after
   # its compile, and it stops with a checkpoint if they run out first. It takes a session's
-  # device time.
+  # device time. Checkpoints every CKPT_EVERY steps (default 200,000).
   run=runs/full
   if [ ! -e "$run.pid" ]; then
     mkdir -p runs
     setsid nohup python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=3 --no-progress \
-      --max-minutes="${2:-26.5}" --train.checkpoint-every=200000 ${TRAIN_FLAGS:-} --out "$run" \
+      --max-minutes="${2:-26.5}" --train.checkpoint-every=${CKPT_EVERY:-200000} ${TRAIN_FLAGS:-} \
+      --out "$run" \
       > "$run.log" 2>&1 < /dev/null &
     echo $! > "$run.pid"
   fi

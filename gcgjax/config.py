@@ -245,8 +245,10 @@ class TrainConfig:
     """Replay capacity in stored transitions (each frame once; ``cars`` of them per env step)."""
     chunk_steps: int = 500
     """Env steps per compiled scan call."""
-    checkpoint_every: int = 10_000
-    """Checkpoint every this many env steps."""
+    checkpoint_every: int = 100_000
+    """Checkpoint every this many env steps (and at the end). A checkpoint holds the replay: at
+    the default capacity about 2.3 GB a seed. So 8 saves in a paper run of 8e5 steps, one every
+    ~3 minutes on an H100; 10,000 (the default until 2026-12-24) saved 80 times, every ~20 s."""
 
 
 @dataclass(frozen=True)

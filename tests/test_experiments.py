@@ -234,3 +234,13 @@ def test_run_gaps_splits_wall_time_into_calls_and_gaps():
     assert g["steps"] == 400 and g["call_s"] == pytest.approx(4.0)
     assert g["gap_s"] == pytest.approx(5.3) and g["largest"][0] == (300, pytest.approx(5.1))
     assert g["end_to_end"] == pytest.approx(400 / 9.3) and g["in_calls"] == pytest.approx(100)
+
+
+def test_bench_save_times_the_drivers_save_and_leaves_nothing(tmp_path, capsys):
+    from experiments import bench_save
+    assert bench_save.main(["--preset", "tiny", "--seeds", "1", "--repeats", "1",
+                            "--dir", str(tmp_path)]) == 0
+    got = json.loads(capsys.readouterr().out.split("json:")[1])
+    assert got["carry_bytes"] > 401 * 64 * 36  # at least the tiny replay's frames
+    assert 0 < got["held_s"] <= got["files_s"] and got["sync_s"] > 0
+    assert list(tmp_path.iterdir()) == []

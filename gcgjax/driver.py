@@ -327,6 +327,7 @@ def run_packed(members: list[Member]) -> int:
 
     step, wall0, last_ckpt = start, time.perf_counter(), start
     ahead = None  # the next row's call, started before this row's logs are written
+    ev = float("nan")  # the eval distance a checkpoint line shows (the lead process's logs)
     try:
         with StopRequest() as stop:
             while step < t.total_steps:

@@ -53,9 +53,7 @@ def main(argv=None) -> int:
             mngr.wait_until_finished()
             rows.append(dict(held_s=held, files_s=time.perf_counter() - t0))
         mngr.close()
-        import orbax.checkpoint as ocp
-        sync = ocp.CheckpointManager(root / "sync", options=ocp.CheckpointManagerOptions(
-            max_to_keep=2, enable_async_checkpointing=False))
+        sync = driver.checkpoint_manager(root / "sync", background=False)
         for i, row in enumerate(rows):
             t0 = time.perf_counter()
             driver.save(sync, i, carry)

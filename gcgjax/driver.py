@@ -41,13 +41,15 @@ FIRST_CALL_MAX = 10  # env steps of the first call: a rate within seconds of com
 GPU_INSTALL = 'pip install -U "jax[cuda12]"'
 
 
-def checkpoint_manager(out: Path):
+def checkpoint_manager(out: Path, background: bool = True):
+    """The orbax manager of ``out/checkpoints`` (the last two kept). background: saves are async
+    (``save(..., wait=False)`` waits only for the copy to the host; the files are written while
+    the run goes on); False: every save writes its files before it returns."""
     import orbax.checkpoint as ocp
 
     # Orbax writes each step to a temporary directory and renames it when complete, so a kill
-    # during a save leaves the previous checkpoint as the latest usable one. Saves are async: a
-    # save waits only for the copy to the host, the files are written while the run goes on.
-    opts = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=True)
+    # during a save leaves the previous checkpoint as the latest usable one.
+    opts = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=background)
     return ocp.CheckpointManager(out.resolve() / "checkpoints", options=opts)
 
 

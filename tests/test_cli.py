@@ -388,11 +388,12 @@ def test_the_next_row_runs_while_the_host_logs_this_one(tmp_path, monkeypatch):
         events.append(f"log {step}")
         return write(self, step, *a, **kw)
 
+    save = driver.save
+
     def spy_save(mngr, step, carry, wait=True):
         events.append(f"save {step}")
         return save(mngr, step, carry, wait)
 
-    save = driver.save
     monkeypatch.setattr(driver.Runner, "compiled", spy_compiled)
     monkeypatch.setattr(driver.ProgressLog, "write", spy_write)
     monkeypatch.setattr(driver, "save", spy_save)

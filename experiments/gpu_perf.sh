@@ -205,7 +205,7 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   # per seed over 26.5 minutes, 526.2 in its calls), then what a checkpoint of its carry costs
   bench head 200 "" -- --seeds 3 16 64 --repeats 3 --chunk 50
   cli_run "${2:-3}" collision_nobootstrap
-  timeout 120 python3 -m experiments.bench_save --seeds 3 --repeats 2 --dir runs 2>&1 \
+  timeout 80 python3 -m experiments.bench_save --seeds 3 --repeats 1 --dir runs 2>&1 \
     | grep -v -i warp | tee "$OUT/bench_save.txt"
 fi
 if [ "$phase" = kernel_lanes ]; then  # where planner_kernel "auto" should switch to the kernel

@@ -42,7 +42,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("progress", nargs="+", type=Path, help="progress.csv files")
     for path in p.parse_args(argv).progress:
-        g = gaps(read_progress(path))
+        rows = read_progress(path)
+        if not rows:
+            print(f"{path}: no rows yet")
+            continue
+        g = gaps(rows)
         big = ", ".join(f"step {s:,}: {v:.2f} s" for s, v in g["largest"])
         print(f"{path}: {g['rows']} rows, {g['steps']:,} env steps in {g['wall_s']:.1f} s; calls "
               f"{g['call_s']:.1f} s, gaps {g['gap_s']:.1f} s ({g['gap_s'] / g['wall_s']:.1%}; "

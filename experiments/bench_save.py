@@ -25,10 +25,6 @@ import jax
 from gcgjax import driver, presets, variants
 
 
-def carry_bytes(carry) -> int:
-    return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(carry))
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--variant", default="collision_nobootstrap")
@@ -41,7 +37,7 @@ def main(argv=None) -> int:
     cfg = presets.tiny(cfg) if a.preset == "tiny" else cfg
     carry = driver.Runner(cfg, list(range(a.seeds))).init()
     jax.block_until_ready(carry)
-    size = carry_bytes(carry)
+    size = sum(x.nbytes for x in jax.tree.leaves(carry))
     root = Path(tempfile.mkdtemp(dir=a.dir))
     rows = []
     try:

@@ -113,7 +113,7 @@ def schedule(points, step, xp=jnp) -> jax.Array:
     xs, ys = xp.asarray(xs), xp.asarray(ys)
     dx, df, delta = xs[i] - xs[i - 1], ys[i] - ys[i - 1], x - xs[i - 1]
     flat = xp.abs(dx) <= np.spacing(np.finfo(np.float32).eps)
-    one = xp.asarray(1.0, xp.float32)  # numpy would widen a Python float's where to f64
+    one = xp.asarray(1.0, xp.float32)  # an f32 where on numpy < 2 too (no widening to f64)
     f = xp.where(flat, ys[i - 1], ys[i - 1] + (delta / xp.where(flat, one, dx)) * df)
     return xp.where(x < xs[0], ys[0], xp.where(x > xs[-1], ys[-1], f))
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
+import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
@@ -482,6 +484,29 @@ def _tuples(v: Any) -> Any:
     return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
 
 
+# ------------------------------------------------------------------ command line
+@functools.cache
+def with_field_help(cls: type) -> type:
+    """``cls`` (for ``tyro.cli``) with each field's docstring, in it and its nested dataclasses,
+    set once as that field's help text (``metadata["help"]``), each paragraph joined into one line.
+
+    tyro reads attribute docstrings itself, but keeps a line break before every line that does not
+    start with a letter, indentation included: each continuation line of a multi-line docstring
+    would begin a new line in ``--help``. A field that already has a help text keeps it.
+    """
+    import docstring_parser  # tyro's own parser of attribute docstrings
+
+    docs = {p.arg_name: p.description for p in docstring_parser.parse_from_object(cls).params}
+    for f in dataclasses.fields(cls):
+        hint = _hints(cls)[f.name]
+        if dataclasses.is_dataclass(hint):
+            with_field_help(hint)
+        elif docs.get(f.name) and "help" not in f.metadata:
+            text = "\n\n".join(" ".join(p.split()) for p in re.split(r"\n\s*\n", docs[f.name]))
+            f.metadata = types.MappingProxyType({**f.metadata, "help": text.strip()})
+    return cls
+
+
 def parse_args(args: list[str], default: Config | None = None) -> Config:
     """A Config from command-line flags on ``default`` (tyro: the one way to override a config),
     e.g. ``parse_args(["--horizon=4", "--planner.num-samples=256"], variants.get("dql"))``.
@@ -490,7 +515,7 @@ def parse_args(args: list[str], default: Config | None = None) -> Config:
     """
     import tyro
     try:
-        return tyro.cli(Config, args=list(args), default=default or Config())
+        return tyro.cli(with_field_help(Config), args=list(args), default=default or Config())
     except SystemExit as e:
         if e.code:
             raise ValueError(f"bad config flags {list(args)}") from None

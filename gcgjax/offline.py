@@ -58,7 +58,8 @@ def target_config(variant: str, preset: str, overrides: list[str], source: Confi
     if not overrides:
         return base
     try:
-        return tyro.cli(config_mod.Config, default=base, args=overrides, prog="gcgjax.offline")
+        return tyro.cli(config_mod.with_field_help(config_mod.Config), default=base,
+                        args=overrides, prog="gcgjax.offline")
     except SystemExit as e:
         raise ValueError(f"bad Config override(s) {overrides}") from e
 

@@ -52,8 +52,11 @@ def _quiet_optional_backends() -> None:
 
 def _tyro(cls, argv: list[str], default, **kw):
     import tyro
+
+    from gcgjax.config import with_field_help
     try:
-        return tyro.cli(cls, args=argv, default=default, prog=PROG, description=DESCRIPTION, **kw)
+        return tyro.cli(with_field_help(cls), args=argv, default=default, prog=PROG,
+                        description=DESCRIPTION, **kw)
     except SystemExit as e:
         if e.code:  # tyro printed its message (unknown flag, bad value)
             raise UsageError("") from None

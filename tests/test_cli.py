@@ -369,6 +369,21 @@ def test_help_lists_run_options_and_config_fields_with_choices(capsys):
     assert "(default: value)" in capsys.readouterr().out
 
 
+def test_help_gives_a_multi_line_field_docstring_as_one_paragraph(capsys, monkeypatch):
+    """A field docstring over several source lines is one paragraph in --help (wrapped to the
+    terminal), not broken where each source line ended."""
+    monkeypatch.setenv("COLUMNS", "1000")  # wide enough that neither paragraph below is wrapped
+    assert main(["--help"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    for paragraph in (  # Config.label_horizon, Config.increasing_form: three source lines each
+            "N, the label horizon: window steps with labels. None -> H. N > H only for H == 1 "
+            "(N-step Q-learning); N < H leaves steps N..H-1 without labels (masked).",
+            'D5\'s form (with ``increasing``): "relu_sum" = out_h = l_0 + sum_{1<=i<=h} relu(l_i) '
+            'on the raw outputs (the reference code); "hazard" = the logit of the cumulative '
+            "hazard 1 - prod_{i<=h} (1 - sigmoid(l_i)). Read by ``gcgjax.graph``."):
+        assert any(paragraph in line for line in lines), paragraph
+
+
 def test_the_next_row_runs_while_the_host_logs_this_one(tmp_path, monkeypatch):
     """The host writes a row's logs after starting the next row's call (so the device is not idle
     while it logs), except where the row ends in a checkpoint: its carry is saved first."""

@@ -194,9 +194,13 @@ def _leafwise_step(cfg: Config, params, grads, opt_state):
         # second conv's weight update shared a kernel with the transpose of its weights that
         # the input gradient needs, which then waited for the weights' gradient norm.
         p, g = jax.lax.optimization_barrier((p, g))
-        if o.decay_on == "all" or _leaf_name(path) in DECAYED:
-            g = g + o.weight_decay * p
-        norm = jnp.sqrt(jnp.sum(jnp.square(g)))
+        decayed = o.decay_on == "all" or _leaf_name(path) in DECAYED
+        decay = (lambda g, p: g + o.weight_decay * p) if decayed else (lambda g, p: g)
+        # The norm reads its own copy of (p, g) (a second barrier, computing nothing): with one,
+        # XLA fuses the decay into the norm's reduction and writes the decayed gradient out
+        # whole for Adam to read back; apart, each kernel recomputes it from p and g.
+        norm = jnp.sqrt(jnp.sum(jnp.square(decay(*jax.lax.optimization_barrier((g, p))))))
+        g = decay(g, p)
         g = g * (o.clip_norm / jnp.maximum(norm, o.clip_norm))
         mu = (1 - b1) * g + b1 * adam.mu[off:off + n].reshape(p.shape)
         nu = (1 - b2) * jnp.square(g) + b2 * adam.nu[off:off + n].reshape(p.shape)

@@ -203,15 +203,15 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   # d2169b5's 6.950 and 24.508 at 16 and 64, on the planner kernel that "auto" takes from 16), then
   # the CLI's 3-seed paper run for MIN minutes (goal 1 end to end; 6107291: 484.2 env-steps/s
   # per seed over 26.5 minutes, 526.2 in its calls), then what a checkpoint of its carry costs
-  bench head 200 "" -- --seeds 3 16 64 --repeats 3 --chunk 50
+  bench head 270 "" -- --seeds 3 16 64 --repeats 3 --chunk 50
   cli_run "${2:-3}" collision_nobootstrap
   timeout 80 python3 -m experiments.bench_save --seeds 3 --repeats 1 --dir runs 2>&1 \
     | grep -v -i warp | tee "$OUT/bench_save.txt"
 fi
 if [ "$phase" = kernel_lanes ]; then  # where planner_kernel "auto" should switch to the kernel
-  # (compile_options.AUTO_KERNEL_LANES, 16): the kernel and the array ops at each seed count, on
-  # one machine (dd77958's copy, H100: 2.133 against 1.939 ms at 3 seeds; 8 never timed with the
-  # kernel: d2169b5's row ran past a 70 s timeout before it printed; the array ops took 3.943)
+  # (compile_options.AUTO_KERNEL_LANES, 8 since a24fabe's rows: 3.893 against 3.985 ms at 8
+  # seeds, one H100; dd77958's: 2.133 against 1.939 at 3): the kernel and the array ops at each
+  # seed count, on one machine (4 to 7 seeds never timed with the kernel)
   bench kernel 290 "" -- --seeds ${2:-8 16 32} --repeats 3 --chunk 50 --planner-kernel pallas
   bench arrays 290 "" -- --seeds ${2:-8 16 32} --repeats 3 --chunk 50 --planner-kernel xla
 fi

@@ -41,12 +41,12 @@ merger pays again: f7a0ccc, 7.280 ms a step with XLA's merger against 7.319 off;
 2.110 against 1.935 (perf_h100_f7a0ccc)."""
 
 
-AUTO_KERNEL_LANES = 16
+AUTO_KERNEL_LANES = 8
 """The fewest lanes (seeds) a device for which planner_kernel="auto" takes the fused kernel (128
-sequences a program on 8 warps). H100, dd77958 (perf_h100_dd77958): 24.694 ms a step at 64 seeds
-against the array ops' 25.686 in the same session, 12.755 at 32 and 6.819 at 16 against 13.645
-and 7.254 in the session before (f7a0ccc, b5e7eb3; another H100 machine); at 3 seeds 2.133
-against 1.939, so the array ops below. 8 seeds were not timed with the kernel."""
+sequences a program on 8 warps). H100, a24fabe (perf_h100_a24fabe), one machine: 3.893 ± 0.067 ms
+a step at 8 seeds against the array ops' 3.985 ± 0.022. H100, dd77958 (perf_h100_dd77958):
+24.694 ms at 64 seeds against the array ops' 25.686; at 3 seeds 2.133 against 1.939, so the array
+ops below 8. 4 to 7 seeds were not timed with the kernel."""
 
 
 def planner_kernel(cfg, lanes: int | None) -> str:

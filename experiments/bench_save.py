@@ -4,7 +4,7 @@ the driver saves it, at the paper's sizes.
     python -m experiments.bench_save --seeds 3                 # on a GPU: the paper's 3-seed run
     python -m experiments.bench_save --preset tiny --seeds 1   # quick, on CPU
 
-Prints, for each of ``--repeats`` saves: the seconds ``driver.save(..., wait=False)`` holds the
+After ``--warmup`` untimed saves of each kind, prints, for each of ``--repeats`` saves: the seconds ``driver.save(..., wait=False)`` holds the
 run (the copy to the host; what the run pays since saves are async), the seconds until the files
 are complete (written in the background), and a synchronous save's seconds for comparison, then a
 JSON line (prefix ``json:``). Writes under ``--dir`` (a temporary folder by default) and removes
@@ -31,6 +31,9 @@ def main(argv=None) -> int:
     p.add_argument("--preset", choices=("full", "tiny"), default="full")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--warmup", type=int, default=1,
+                   help="untimed saves of each kind first (the first copy to the host allocates "
+                        "its buffers and starts orbax's threads)")
     p.add_argument("--dir", type=Path, default=None, help="where to write (removed after)")
     a = p.parse_args(argv)
     cfg = variants.get(a.variant)
@@ -42,18 +45,20 @@ def main(argv=None) -> int:
     rows = []
     try:
         mngr = driver.checkpoint_manager(root / "async")
-        for i in range(a.repeats):
+        sync = driver.checkpoint_manager(root / "sync", background=False)
+        for i in range(a.warmup):
+            driver.save(mngr, i, carry)
+            driver.save(sync, i, carry)
+        for i in range(a.warmup, a.warmup + a.repeats):  # the two kinds in turn, each warm
             t0 = time.perf_counter()
             driver.save(mngr, i, carry, wait=False)
             held = time.perf_counter() - t0
             mngr.wait_until_finished()
-            rows.append(dict(held_s=held, files_s=time.perf_counter() - t0))
-        mngr.close()
-        sync = driver.checkpoint_manager(root / "sync", background=False)
-        for i, row in enumerate(rows):
+            row = dict(held_s=held, files_s=time.perf_counter() - t0)
             t0 = time.perf_counter()
             driver.save(sync, i, carry)
-            row["sync_s"] = time.perf_counter() - t0
+            rows.append(dict(row, sync_s=time.perf_counter() - t0))
+        mngr.close()
         sync.close()
     finally:
         shutil.rmtree(root, ignore_errors=True)

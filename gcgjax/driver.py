@@ -155,9 +155,17 @@ class StopRequest:
                          f"({name} again stops at once, without one)\n")
         sys.stderr.flush()
 
-    @property
-    def exit_status(self) -> int:
-        return 128 + int(self.signum)
+
+def across_processes(*values: int) -> tuple[int, ...]:
+    """Each of ``values``' max over the processes of a multi-process run (``--distributed``); the
+    values themselves in a one-process run. The time cap and a stop signal reach each process on
+    its own: decided alone, one process would save and stop while another started the next row,
+    and both would then wait forever in their next collective."""
+    if jax.process_count() == 1:
+        return values
+    from jax.experimental import multihost_utils
+    got = np.asarray(multihost_utils.process_allgather(np.asarray(values, np.int32)))
+    return tuple(int(v) for v in got.reshape(-1, len(values)).max(axis=0))
 
 
 _connected = False
@@ -354,10 +362,12 @@ def run_packed(members: list[Member]) -> int:
                 logs = _concat(parts)
                 step += n
                 sps = n / max(run_s, 1e-9)
-                out_of_time = (opts.max_minutes is not None
-                               and time.perf_counter() - wall0 > 60 * opts.max_minutes)
+                late, signum = across_processes(
+                    int(opts.max_minutes is not None
+                        and time.perf_counter() - wall0 > 60 * opts.max_minutes),
+                    stop.signum or 0)
+                out_of_time, stopping = bool(late), signum > 0
                 crossed = step // t.checkpoint_every > (step - n) // t.checkpoint_every
-                stopping = stop.signum is not None
                 saving = crossed or step == t.total_steps or out_of_time or stopping
                 if not saving:  # the device runs the next row while the host logs this one
                     ahead = launch(carry, min(t.chunk_steps, t.total_steps - step))
@@ -390,10 +400,11 @@ def run_packed(members: list[Member]) -> int:
                 resume_hint = (f"python -m gcgjax.train --resume --out {members[0].out}"
                                if len(members) == 1 else "the same sweep command again")
                 if stopping:
-                    say(f"gcgjax: stopped by {StopRequest.NAMES.get(stop.signum, 'a signal')} at "
-                        f"step {step:,} (checkpoint saved); continue with: {resume_hint}",
-                        file=sys.stderr)
-                    return stop.exit_status
+                    by = StopRequest.NAMES.get(signum, "a signal") + (
+                        "" if stop.signum else " (in another process)")
+                    say(f"gcgjax: stopped by {by} at step {step:,} (checkpoint saved); continue "
+                        f"with: {resume_hint}", file=sys.stderr)
+                    return 128 + signum
                 if out_of_time:
                     say(f"gcgjax: --max-minutes {opts.max_minutes} reached at step {step:,} "
                         f"(checkpoint saved); continue with: {resume_hint}")

@@ -278,9 +278,9 @@ def test_resume_refuses_a_corrupt_or_foreign_config(saved_run, capsys, content, 
     assert _snapshot(saved_run) == before
 
 
-def _start(args, out_lines):
+def _start(args, out_lines, command=("-m", "gcgjax.train")):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "gcgjax.train", *args], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, *command, *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
     threading.Thread(target=lambda: out_lines.extend(proc.stdout), daemon=True).start()
     return proc
@@ -307,6 +307,46 @@ def test_signal_stops_after_the_chunk_with_a_checkpoint(tmp_path, sig, status):
     from gcgjax.driver import checkpoint_manager
     assert checkpoint_manager(out).latest_step() == 100  # the chunk it was in, then stop
     assert [int(x["step"]) for x in _rows(out / "seed_0" / "progress.csv")] == [100]
+
+
+# One process of a two-process run on this CPU (gloo collectives): what ``--distributed`` starts on
+# each host, with the coordinator given here instead of by a cluster's environment.
+TWO_PROCESS = """
+import sys, jax
+jax.config.update("jax_cpu_collectives_implementation", "gloo")
+pid, port = int(sys.argv[1]), sys.argv[2]
+jax.distributed.initialize(f"localhost:{port}", num_processes=2, process_id=pid)
+from gcgjax import train
+sys.exit(train.main(sys.argv[3:]))
+"""
+
+
+def test_a_signal_to_one_process_stops_every_process_at_the_same_chunk(tmp_path):
+    """A job scheduler may signal one host only: every process must still save the same chunk
+    and stop, or the others start the next row and wait forever in its collectives."""
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        port = str(sock.getsockname()[1])
+    out, lines = tmp_path / "run", [[], []]
+    args = [*TINY, "--seeds=2", "--total-steps=300", f"--out={out}"]
+    procs = [_start([str(i), port, *args], lines[i], command=("-c", TWO_PROCESS))
+             for i in range(2)]
+    try:
+        _wait_for(lines[0], "first 10 env steps", procs[0])  # the lead process speaks
+        procs[1].send_signal(signal.SIGTERM)
+        codes = [p.wait(timeout=150) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    text = "".join(lines[0] + lines[1])
+    assert codes == [143, 143], text[-3000:]
+    assert "Traceback" not in text
+    assert "stopped by SIGTERM (in another process) at step 100" in "".join(lines[0])
+    from gcgjax.driver import checkpoint_manager
+    assert checkpoint_manager(out).latest_step() == 100
+    for seed in (0, 1):
+        assert [int(x["step"]) for x in _rows(out / f"seed_{seed}" / "progress.csv")] == [100]
 
 
 def test_second_ctrl_c_exits_at_once(tmp_path):

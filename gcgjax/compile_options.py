@@ -16,7 +16,7 @@ throughput, so "auto" (the default) turns the merger off only for a program of a
 
 ``model.planner_kernel`` = "auto" (the default) is resolved the same way, by ``with_lanes``
 (``Trainer`` does it for the lanes it is built for): the fused planner kernel on a GPU for a
-program of at least ``AUTO_KERNEL_LANES`` lanes a device, where the step is bound by throughput
+program of at least ``AUTO_KERNEL_LANES`` training cars a device, where the step is bound by throughput
 and the kernel's on-chip recurrence writes a fraction of the array ops' bytes; the array ops
 (with the action table) below, where the training car's plan is on the step's chain of dependent
 kernels and XLA's many small kernels spread its few observations over the whole card.
@@ -42,8 +42,10 @@ merger pays again: f7a0ccc, 7.280 ms a step with XLA's merger against 7.319 off;
 
 
 AUTO_KERNEL_LANES = 8
-"""The fewest lanes (seeds) a device for which planner_kernel="auto" takes the fused kernel (128
-sequences a program on 8 warps). H100, a24fabe (perf_h100_a24fabe), one machine: 3.893 ± 0.067 ms
+"""The fewest training cars a device (lanes × ``train.cars``: the observations of the training
+cars' plan) for which planner_kernel="auto" takes the fused kernel (128 sequences a program on 8
+warps). Timed only with one car a seed (below); with more cars a seed the training plan is larger
+for the same lanes and the eval car's the same, so the count is taken as the rule there too. H100, a24fabe (perf_h100_a24fabe), one machine: 3.893 ± 0.067 ms
 a step at 8 seeds against the array ops' 3.985 ± 0.022. H100, dd77958 (perf_h100_dd77958):
 24.694 ms at 64 seeds against the array ops' 25.686; at 3 seeds 2.133 against 1.939, so the array
 ops below 8. 4 to 7 seeds were not timed with the kernel."""
@@ -51,13 +53,14 @@ ops below 8. 4 to 7 seeds were not timed with the kernel."""
 
 def planner_kernel(cfg, lanes: int | None) -> str:
     """``cfg.model.planner_kernel`` for a program of ``lanes`` lanes a device: "pallas" or "xla"
-    ("auto": "pallas" on a GPU from ``AUTO_KERNEL_LANES`` lanes; "xla" off a GPU and where the
-    lanes are not known, as for the fleet's and offline learning's programs)."""
+    ("auto": "pallas" on a GPU from ``AUTO_KERNEL_LANES`` training cars a device, lanes ×
+    ``train.cars``; "xla" off a GPU and where the lanes are not known, as for the fleet's and
+    offline learning's programs)."""
     choice = cfg.model.planner_kernel
     if choice != "auto":
         return choice
-    return ("pallas" if fused.on_gpu() and lanes is not None and lanes >= AUTO_KERNEL_LANES
-            else "xla")
+    return ("pallas" if fused.on_gpu() and lanes is not None
+            and lanes * cfg.train.cars >= AUTO_KERNEL_LANES else "xla")
 
 
 def with_lanes(cfg, lanes: int | None):

@@ -64,6 +64,11 @@ def test_auto_plans_with_the_fused_kernel_from_its_lane_count_on_a_gpu(monkeypat
     monkeypatch.setattr(fused, "on_gpu", lambda: True)
     assert [kernel(full, k) for k in (1, n - 1, n, 64, None)] == [
         "xla", "xla", "pallas", "pallas", "xla"]
+    # the training cars a device count: n cars on one lane plan as many observations as n lanes
+    fleet = lambda cars: full.replace(train=dataclasses.replace(full.train, cars=cars))  # noqa: E731
+    assert [kernel(fleet(n), 1), kernel(fleet(n - 1), 1), kernel(fleet(2), n // 2)] == [
+        "pallas", "xla", "pallas"]
+    assert kernel(fleet(n), None) == "xla"
     for choice in ("xla", "pallas"):
         assert all(kernel(fixed(choice), k) == choice for k in (1, n, None))
     assert compile_options.with_lanes(full, 3) == fixed("xla")

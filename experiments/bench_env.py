@@ -36,6 +36,7 @@ import tyro  # noqa: E402
 
 from envs import camera  # noqa: E402
 from envs.hallway import CameraBackend, EnvConfig, HallwayEnv  # noqa: E402
+from gcgjax.config import with_field_help  # noqa: E402
 
 
 def timed(fn, *args, repeats: int):
@@ -139,7 +140,7 @@ class Args:
 
 
 def main(argv=None):
-    a = tyro.cli(Args, args=argv, prog="python -m experiments.bench_env")
+    a = tyro.cli(with_field_help(Args), args=argv, prog="python -m experiments.bench_env")
     dev = jax.devices()[0]
     print(f"device: {dev.platform} {dev.device_kind} ({len(jax.devices())} visible), jax {jax.__version__}, "
           f"mujoco {mujoco.__version__}, host {platform.node()} / {platform.processor() or platform.machine()}")

@@ -33,6 +33,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import envs  # noqa: E402
 from envs.render import draw_plan  # noqa: E402
+from gcgjax.config import with_field_help  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,7 +246,7 @@ def run(a: Args) -> int:
 
 
 def main(argv=None) -> int:
-    a = tyro.cli(Args, args=argv, prog="python -m experiments.video")
+    a = tyro.cli(with_field_help(Args), args=argv, prog="python -m experiments.video")
     try:
         return run(a)
     except (UsageError, ValueError) as e:

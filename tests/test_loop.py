@@ -136,7 +136,8 @@ def test_the_transitions_clock_ends_the_random_phase_cars_times_sooner():
 
 def test_eval_every_drives_the_eval_car_one_step_in_m_and_changes_nothing_else():
     """eval_every=3: the eval car drives on env steps 0, 3, 6, ... only, whatever the chunks
-    (10 + 14 steps equal one chunk of 24), and ends no episode between its turns; the training
+    (3 × 8 steps, whose bounds fall off the turns, equal one chunk of 24; one compile for the
+    three), and ends no episode between its turns; the training
     cars, replay and learner get the numbers of eval_every=1 (same keys and planning for them)."""
 
     def run(every, chunks):
@@ -150,7 +151,7 @@ def test_eval_every_drives_the_eval_car_one_step_in_m_and_changes_nothing_else()
 
     every1, _, _ = run(1, [24])
     once, log, runner = run(3, [24])
-    split, _, _ = run(3, [10, 14])
+    split, _, _ = run(3, [8, 8, 8])
     for a, b in zip(jax.tree.leaves(once), jax.tree.leaves(split)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert np.asarray(once.eval_car.t).tolist() == [8, 8] and int(every1.eval_car.t[0]) == 24

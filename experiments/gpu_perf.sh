@@ -240,18 +240,20 @@ if [ "$phase" = table ]; then  # goal 2's table for one variant (ours or dql), a
   seeds_table "$name" "$v" 560 "${TABLE_SEEDS:-1 3 8 16 32 64 128}"
 fi
 if [ "$phase" = full ]; then  # goal 1's real run: the paper's 3-seed run of 8e5 steps through the
-  # CLI, ~27 minutes on an H100 (6107291: 770,000 steps in 26.5 min), past a call's 10. The first
+  # CLI, ~26 minutes on an H100 (6107291: 770,000 steps in 26.5 min; a24fabe's host loop: 530
+  # env-steps/s per seed, 8e5 steps in ~25.2 min), past a call's 10. The first
   # call starts it in its own session (setsid), so it outlives the call; every call (the same
   # command, back to back: a warm machine is given back after 30 s idle) waits up to WAIT s
   # (default 560) for it and brings back its log and progress so far. A machine is held 30
   # minutes at most, start and compile included: MIN (default 26.5) caps the run's minutes after
   # its compile, and it stops with a checkpoint if they run out first. It takes a session's
-  # device time. Checkpoints every CKPT_EVERY steps (default 200,000).
+  # device time. Checkpoints at the CLI's default interval (100,000 steps), as the user's
+  # command saves them; CKPT_EVERY=N sets another (6107291's run passed 200,000).
   run=runs/full
   if [ ! -e "$run.pid" ]; then
     mkdir -p runs
     setsid nohup python3 -m gcgjax.train --variant=collision_nobootstrap --seeds=3 --no-progress \
-      --max-minutes="${2:-26.5}" --train.checkpoint-every=${CKPT_EVERY:-200000} ${TRAIN_FLAGS:-} \
+      --max-minutes="${2:-26.5}" ${CKPT_EVERY:+--train.checkpoint-every=$CKPT_EVERY} ${TRAIN_FLAGS:-} \
       --out "$run" \
       > "$run.log" 2>&1 < /dev/null &
     echo $! > "$run.pid"

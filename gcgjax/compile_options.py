@@ -15,11 +15,11 @@ throughput, so "auto" (the default) turns the merger off only for a program of a
 ``AUTO_OFF_LANES`` lanes a device.
 
 ``model.planner_kernel`` = "auto" (the default) is resolved the same way, by ``with_lanes``
-(``Trainer`` does it for the lanes it is built for): the fused planner kernel on a GPU for a
-program of at least ``AUTO_KERNEL_LANES`` training cars a device, where the step is bound by throughput
-and the kernel's on-chip recurrence writes a fraction of the array ops' bytes; the array ops
-(with the action table) below, where the training car's plan is on the step's chain of dependent
-kernels and XLA's many small kernels spread its few observations over the whole card.
+(``Trainer`` does it for the lanes it is built for): the fused planner kernel on a GPU for a program
+of at least ``AUTO_KERNEL_LANES`` training cars a device, where the step is bound by throughput and
+the kernel's on-chip recurrence writes a fraction of the array ops' bytes; the array ops (with the
+action table) below, where the training car's plan is on the step's chain of dependent kernels and
+XLA's many small kernels spread its few observations over the whole card.
 """
 from __future__ import annotations
 
@@ -42,13 +42,13 @@ merger pays again: f7a0ccc, 7.280 ms a step with XLA's merger against 7.319 off;
 
 
 AUTO_KERNEL_LANES = 8
-"""The fewest training cars a device (lanes × ``train.cars``: the observations of the training
-cars' plan) for which planner_kernel="auto" takes the fused kernel (128 sequences a program on 8
-warps). Timed only with one car a seed (below); with more cars a seed the training plan is larger
-for the same lanes and the eval car's the same, so the count is taken as the rule there too. H100, a24fabe (perf_h100_a24fabe), one machine: 3.893 ± 0.067 ms
-a step at 8 seeds against the array ops' 3.985 ± 0.022. H100, dd77958 (perf_h100_dd77958):
-24.694 ms at 64 seeds against the array ops' 25.686; at 3 seeds 2.133 against 1.939, so the array
-ops below 8. 4 to 7 seeds were not timed with the kernel."""
+"""The fewest training cars a device (lanes × ``train.cars``: the observations of the training cars'
+plan) for which planner_kernel="auto" takes the fused kernel (128 sequences a program on 8 warps).
+Timed only with one car a seed (below); with more cars a seed the training plan is larger for the
+same lanes and the eval car's the same, so the count is taken as the rule there too. H100, a24fabe
+(perf_h100_a24fabe), one machine: 3.893 ± 0.067 ms a step at 8 seeds against the array ops' 3.985 ±
+0.022. H100, dd77958 (perf_h100_dd77958): 24.694 ms at 64 seeds against the array ops' 25.686; at 3
+seeds 2.133 against 1.939, so the array ops below 8. 4 to 7 seeds were not timed with the kernel."""
 
 
 def planner_kernel(cfg, lanes: int | None) -> str:

@@ -63,13 +63,13 @@ class ModelConfig:
     (gcgjax/fused.py: the H steps stay on chip, the action branch and W x computed there), "xla" =
     array ops (``Graph.predict``, with the action table where ``planner_inputs`` says), "auto"
     (default) = pallas on a GPU for a program of at least ``compile_options.AUTO_KERNEL_LANES``
-    (8) training cars a device (seeds × ``train.cars``), else xla. Same function; the kernel's rounding differs (its products are
-    TF32 on GPU unless precision is "highest", as the direct array ops'). At 128 sequences a
-    program on 8 warps the kernel took 3.9% off the step at 64 seeds and 2.3% at 8, and made it
-    10% longer at 3 (H100, dd77958 and a24fabe; experiments/results/README.md); its plans agree with the direct array ops'
-    (100% same best sequence on 32 frames, J rank correlation 1.000000; H100, 32-sequence
-    programs). With planner_dtype bfloat16 it misses the agreement bar (96.1% on 256 frames, CPU,
-    interpreted)."""
+    (8) training cars a device (seeds × ``train.cars``), else xla. Same function; the kernel's
+    rounding differs (its products are TF32 on GPU unless precision is "highest", as the direct
+    array ops'). At 128 sequences a program on 8 warps the kernel took 3.9% off the step at 64
+    seeds and 2.3% at 8, and made it 10% longer at 3 (H100, dd77958 and a24fabe;
+    experiments/results/README.md); its plans agree with the direct array ops' (100% same best
+    sequence on 32 frames, J rank correlation 1.000000; H100, 32-sequence programs). With
+    planner_dtype bfloat16 it misses the agreement bar (96.1% on 256 frames, CPU, interpreted)."""
     lstm_kernel: Literal["auto", "pallas", "xla"] = "auto"
     """How the update runs the MI-LSTM unroll's two sequential loops (forward; the backward's):
     "pallas" = one fused kernel each (gcgjax/fused.py), "xla" = array ops (~2 kernels a step),

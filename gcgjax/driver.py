@@ -401,7 +401,7 @@ def run_packed(members: list[Member]) -> int:
                                if len(members) == 1 else "the same sweep command again")
                 if stopping:
                     by = StopRequest.NAMES.get(signum, "a signal") + (
-                        "" if stop.signum else " (in another process)")
+                        "" if stop.signum == signum else " (in another process)")
                     say(f"gcgjax: stopped by {by} at step {step:,} (checkpoint saved); continue "
                         f"with: {resume_hint}", file=sys.stderr)
                     return 128 + signum

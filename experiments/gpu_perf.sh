@@ -184,7 +184,7 @@ cand_check() {  # cand_check NAME TIMEOUT [ARGS...]: check_fused (planner agreem
 candidates() {  # each experiments/candidates/*.patch timed at 3 and 64 seeds (at 64 the step
   # is bound by throughput, and a patch that is even at 3 may pay there); CAND=GLOB: only the
   # patches it names (CAND='learn_*'); CAND_SEEDS: other seed counts (a patch to the planner
-  # kernel, which "auto" takes from 16 seeds only: CAND_SEEDS="16 64")
+  # kernel, which "auto" takes from 8 seeds a device only: CAND_SEEDS="16 64")
   for p in experiments/candidates/${CAND:-*}.patch; do
     [ -e "$p" ] || continue  # none waiting
     cand_seeds "$(basename "$p" .patch)" "$1" "${CAND_SEEDS:-3 64}"
@@ -200,9 +200,9 @@ combo() {  # combo TIMEOUT A+B+... "SEEDS" [ARGS...]: the named candidate patche
 }
 if [ "$phase" = next ]; then  # a session's first call, most wanted first (a call cut short keeps
   # the rows before): this tree at 3, 16 and 64 seeds (H100: dd77958's 1.939 ms a step at 3;
-  # d2169b5's 6.950 and 24.508 at 16 and 64, on the planner kernel that "auto" takes from 16), then
-  # the CLI's 3-seed paper run for MIN minutes (goal 1 end to end; 6107291: 484.2 env-steps/s
-  # per seed over 26.5 minutes, 526.2 in its calls), then what a checkpoint of its carry costs
+  # a24fabe's 1.957, 6.972 and (cand64) 24.983 at 3, 16 and 64, the planner kernel at 16 and 64),
+  # then the CLI's 3-seed paper run for MIN minutes (goal 1 end to end; a24fabe: 530.1
+  # env-steps/s per seed over 3 minutes), then what a checkpoint of its carry costs
   bench head 270 "" -- --seeds 3 16 64 --repeats 3 --chunk 50
   cli_run "${2:-3}" collision_nobootstrap
   timeout 80 python3 -m experiments.bench_save --seeds 3 --repeats 1 --dir runs 2>&1 \

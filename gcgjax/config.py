@@ -497,8 +497,9 @@ def with_field_help(cls: type) -> type:
     import docstring_parser  # tyro's own parser of attribute docstrings
 
     docs = {p.arg_name: p.description for p in docstring_parser.parse_from_object(cls).params}
+    hints = _hints(cls)
     for f in dataclasses.fields(cls):
-        hint = _hints(cls)[f.name]
+        hint = hints[f.name]
         if dataclasses.is_dataclass(hint):
             with_field_help(hint)
         elif docs.get(f.name) and "help" not in f.metadata:

@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
+from envs.cli_help import with_field_help  # noqa: E402
 from envs.hallway import EnvConfig, HallwayEnv  # noqa: E402
 
 _WALL_PREFIXES = ("wall", "block", "door")  # drawn grey; everything else is an obstacle
@@ -160,7 +161,7 @@ class Args:
 
 
 def main(argv=None):
-    a = tyro.cli(Args, args=argv, prog="python -m envs.render")
+    a = tyro.cli(with_field_help(Args), args=argv, prog="python -m envs.render")
     try:
         env = HallwayEnv(a.env)
     except ValueError as e:

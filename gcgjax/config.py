@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import re
-import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
@@ -485,27 +483,11 @@ def _tuples(v: Any) -> Any:
 
 
 # ------------------------------------------------------------------ command line
-@functools.cache
 def with_field_help(cls: type) -> type:
-    """``cls`` (for ``tyro.cli``) with each field's docstring, in it and its nested dataclasses,
-    set once as that field's help text (``metadata["help"]``), each paragraph joined into one line.
-
-    tyro reads attribute docstrings itself, but keeps a line break before every line that does not
-    start with a letter, indentation included: each continuation line of a multi-line docstring
-    would begin a new line in ``--help``. A field that already has a help text keeps it.
-    """
-    import docstring_parser  # tyro's own parser of attribute docstrings
-
-    docs = {p.arg_name: p.description for p in docstring_parser.parse_from_object(cls).params}
-    hints = _hints(cls)
-    for f in dataclasses.fields(cls):
-        hint = hints[f.name]
-        if dataclasses.is_dataclass(hint):
-            with_field_help(hint)
-        elif docs.get(f.name) and "help" not in f.metadata:
-            text = "\n\n".join(" ".join(p.split()) for p in re.split(r"\n\s*\n", docs[f.name]))
-            f.metadata = types.MappingProxyType({**f.metadata, "help": text.strip()})
-    return cls
+    """``envs.cli_help.with_field_help``: ``cls`` with its fields' docstrings as one-paragraph
+    help texts for tyro. Imported when called: ``envs``' package import loads the simulator."""
+    from envs.cli_help import with_field_help as given
+    return given(cls)
 
 
 def parse_args(args: list[str], default: Config | None = None) -> Config:

@@ -21,6 +21,24 @@ def test_cli_flags_are_envconfig_fields(tmp_path):
     assert b.batch == (16, 64) and b.camera_backends == ("analytic",)
 
 
+def test_help_gives_multi_line_docstrings_as_one_paragraph(capsys, monkeypatch):
+    """EnvConfig's multi-line docstrings (a field's, and the class's as its group's description)
+    read as one paragraph in ``python -m envs.render --help``, not broken where a source line
+    ended before "(" or "``"."""
+    monkeypatch.setenv("COLUMNS", "1000")  # wide enough that nothing below is wrapped
+    try:
+        render.main(["--help"])
+    except SystemExit as e:
+        assert e.code == 0
+    lines = capsys.readouterr().out.splitlines()
+    for paragraph in (
+            "Settings of a world. ``envs.make(name, field=value)`` overrides every field but "
+            "``world`` (the name gives it); a script's command line reaches them all through tyro.",
+            '"analytic" (exact overlap tests against the static geoms) or "mjx" (mjx.kinematics + '
+            "mjx.collision); both equal MuJoCo C contacts."):
+        assert any(paragraph in line for line in lines), paragraph
+
+
 def test_bounds_come_from_the_mjcf():
     # hand-computed from the MJCF: the outer walls' outer faces
     np.testing.assert_allclose(envs.make("cluttered_hallway", height=2, width=4).world.bounds, [[-23, -23], [23, 23]])

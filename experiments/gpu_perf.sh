@@ -5,6 +5,9 @@
 #                                                         # a checkpoint's cost (bench_save)
 #   bash experiments/gpu_perf.sh kernel_lanes ["SEEDS"]   # the planner kernel against the array
 #                                                         # ops at SEEDS (default "8 16 32")
+#   bash experiments/gpu_perf.sh kernel_table ["SEEDS"]   # the planner kernel looking W x up
+#                                                         # in the action table against its own
+#                                                         # products, at SEEDS (64 128 16)
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh cand64                   # this tree, then each candidate, at
@@ -207,6 +210,15 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   cli_run "${2:-3}" collision_nobootstrap
   timeout 80 python3 -m experiments.bench_save --seeds 3 --repeats 1 --dir runs 2>&1 \
     | grep -v -i warp | tee "$OUT/bench_save.txt"
+fi
+if [ "$phase" = kernel_table ]; then  # the planner kernel with --planner-inputs table (f32: W x
+  # looked up in the action table, a third of the kernel's products; the table built twice a
+  # step) against the default "auto" (the kernel's own action branch and W), where "auto" takes
+  # the kernel (from 8 seeds a device), one machine. Compiled for an H100 on a CPU at 64 seeds:
+  # plan kernels 50 -> 85, plan writes 930 -> 2,818 MB a step (the two tables' builds)
+  s=${2:-64 128 16}
+  bench head 280 "" -- --seeds $s --repeats 3 --chunk 50
+  bench ktable 280 "" -- --seeds $s --repeats 3 --chunk 50 --planner-inputs table
 fi
 if [ "$phase" = kernel_lanes ]; then  # where planner_kernel "auto" should switch to the kernel
   # (compile_options.AUTO_KERNEL_LANES, 8 since a24fabe's rows: 3.893 against 3.985 ms at 8

@@ -123,11 +123,19 @@ def build(action_fc: Mapping, w: jax.Array, lo: float = ACTION_RANGE[0],
 def apply(table: Table, a: jax.Array, lo: float = ACTION_RANGE[0],
           hi: float = ACTION_RANGE[1]) -> jax.Array:
     """wx of actions a f32[..., 1] -> f32[..., G], from a table built on [lo, hi]."""
+    a, p = locate(table, a[..., 0], lo, hi)
+    return a[..., None] * table.slope[p] + table.intercept[p]
+
+
+def locate(table: Table, a: jax.Array, lo: float = ACTION_RANGE[0],
+           hi: float = ACTION_RANGE[1]) -> tuple[jax.Array, jax.Array]:
+    """Scalar actions a f32[...] -> (a clipped to [lo, hi], their pieces i32[...]): wx(a) is
+    ``a * slope[p] + intercept[p]`` (``apply``; the fused planner kernel looks the rows up
+    itself)."""
     # The table holds the kinks inside [lo, hi] only, so outside it the last piece's map would be
     # extrapolated past kinks it does not know: clip (a no-op for the planner's actions).
-    a = jnp.clip(a[..., 0].astype(jnp.float32), lo, hi)
-    p = _count_below(table.breaks, a, hi)
-    return a[..., None] * table.slope[p] + table.intercept[p]
+    a = jnp.clip(a.astype(jnp.float32), lo, hi)
+    return a, _count_below(table.breaks, a, hi)
 
 
 def _count_below(breaks: jax.Array, a: jax.Array, hi: float) -> jax.Array:

@@ -22,6 +22,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from gcgjax import action_table
 from gcgjax.config import Config
 
 _FOR_GPU = False  # set while compiling_for_gpu() is active
@@ -75,9 +76,15 @@ def supported(cfg: Config, num_sequences: int) -> bool:
             and num_sequences % SMALL[0] == 0)
 
 
-def _kernel(z_ref, a_ref, w1_ref, b1_ref, w2_ref, b2_ref, wg_ref, ug_ref, al_ref, be1_ref,
-            be2_ref, bias_ref, hw1_ref, hb1_ref, hw2_ref, hb2_ref, *rest, horizon, units,
-            value, squash, forget_bias, tf32, bf16):
+def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf32, bf16,
+            table):
+    # W x from the action branch and W (table False), or looked up in the action table (True):
+    # the step's pieces, then per gate a row of slopes and one of intercepts.
+    if table:
+        p_ref, sl_ref, ic_ref, *refs = refs
+    else:
+        w1_ref, b1_ref, w2_ref, b2_ref, wg_ref, *refs = refs
+    ug_ref, al_ref, be1_ref, be2_ref, bias_ref, hw1_ref, hb1_ref, hw2_ref, hb2_ref, *rest = refs
     if value:
         vw1_ref, vb1_ref, vw2_ref, vb2_ref, y_ref, v_ref = rest
     else:
@@ -98,11 +105,18 @@ def _kernel(z_ref, a_ref, w1_ref, b1_ref, w2_ref, b2_ref, wg_ref, ug_ref, al_ref
     def step(t, ch):
         c, h = ch
         a = a_ref[0, t, :]                                            # [blk]
-        x = jnp.maximum(a[:, None] * w1_ref[...][None, :] + b1_ref[...][None, :], 0.0)
-        x = jnp.maximum(dot(x, w2_ref[...]) + b2_ref[...][None, :], 0.0)   # [blk, D]
+        if table:  # a * slope[p] + intercept[p], as action_table.apply
+            p = p_ref[0, t, :]
+            cols = lambda g: slice(g * units, (g + 1) * units)  # noqa: E731 (gate g's columns)
+            wx_of = lambda g: (a[:, None] * sl_ref[p, cols(g)]  # noqa: E731
+                               + ic_ref[p, cols(g)])
+        else:
+            x = jnp.maximum(a[:, None] * w1_ref[...][None, :] + b1_ref[...][None, :], 0.0)
+            x = jnp.maximum(dot(x, w2_ref[...]) + b2_ref[...][None, :], 0.0)   # [blk, D]
+            wx_of = lambda g: dot(x, wg_ref[g])  # noqa: E731
         gates = []
         for g in range(4):  # i, f, g, o: one [blk, u] product each (no slicing on chip)
-            wx = dot(x, wg_ref[g])
+            wx = wx_of(g)
             uh = dot(h, ug_ref[g])
             pre = (al_ref[g][None, :] * wx + be1_ref[g][None, :]) * uh \
                 + be2_ref[g][None, :] * wx + bias_ref[g][None, :]
@@ -118,23 +132,28 @@ def _kernel(z_ref, a_ref, w1_ref, b1_ref, w2_ref, b2_ref, wg_ref, ug_ref, al_ref
     jax.lax.fori_loop(0, horizon, step, (c, h))
 
 
-def _kernel_weights(cfg: Config, p: dict) -> list[jax.Array]:
-    """The graph's parameters in the kernel's layout (gates as leading axis of 4)."""
+def _kernel_weights(cfg: Config, p: dict, table=None) -> list[jax.Array]:
+    """The graph's parameters in the kernel's layout (gates as leading axis of 4); with ``table``
+    (``action_table.Table``) its slopes and intercepts in place of the action branch and W."""
     u = cfg.model.lstm_units
     q = p["params"]
     lstm = q["lstm"]
     gate_cols = lambda w: jnp.moveaxis(w.reshape(w.shape[0], 4, u), 1, 0)  # [in, 4u] -> [4, in, u]
     af = q["action_fc"]
+    if table is None:
+        inputs = [af["Dense_0"]["kernel"][0], af["Dense_0"]["bias"], af["Dense_1"]["kernel"],
+                  af["Dense_1"]["bias"], gate_cols(lstm["W"])]
+    else:
+        inputs = [table.slope, table.intercept]  # [pieces, 4u] each, as built (no copy)
 
     def head(name):
         d = q[name]
         return [d["Dense_0"]["kernel"], d["Dense_0"]["bias"], d["Dense_1"]["kernel"][:, 0],
                 d["Dense_1"]["bias"]]
 
-    ws = [af["Dense_0"]["kernel"][0], af["Dense_0"]["bias"], af["Dense_1"]["kernel"],
-          af["Dense_1"]["bias"], gate_cols(lstm["W"]), gate_cols(lstm["U"]),
-          lstm["alpha"].reshape(4, u), lstm["beta1"].reshape(4, u), lstm["beta2"].reshape(4, u),
-          lstm["bias"].reshape(4, u), *head("head")]
+    ws = [*inputs, gate_cols(lstm["U"]), lstm["alpha"].reshape(4, u),
+          lstm["beta1"].reshape(4, u), lstm["beta2"].reshape(4, u), lstm["bias"].reshape(4, u),
+          *head("head")]
     if cfg.output == "value":
         ws += head("value_head")
     return ws
@@ -145,12 +164,18 @@ _MATMUL_WEIGHTS = (2, 4, 5, 10)  # indices in _kernel_weights of the right opera
 
 def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *,
                   squash: bool = False, forget_bias: float = 1.0, bf16: bool = False,
-                  interpret: bool | None = None) -> tuple[jax.Array, jax.Array | None]:
+                  table=None, interpret: bool | None = None
+                  ) -> tuple[jax.Array, jax.Array | None]:
     """Raw per-step head outputs of the graph for K sequences per observation, fused.
 
     z: f32[B, 2u]; actions: f32[B, K, H, 1] -> (y f32[B, K, H], v f32[B, K, H] or None).
-    bf16: products in bf16 with f32 accumulation (``model.planner_dtype``).
+    bf16: products in bf16 with f32 accumulation (``model.planner_dtype``). table: None (the
+    kernel runs the action branch and W), or the ``action_table.Table`` of these params, whose
+    rows it looks up instead (f32 only): the array ops' table path on chip, a third of the
+    products.
     """
+    if table is not None and bf16:
+        raise ValueError("the kernel's table path is f32 only")
     from jax.experimental import pallas as pl
 
     b, k, horizon, _ = actions.shape
@@ -164,24 +189,29 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     value = cfg.output == "value"
     if interpret is None:
         interpret = not on_gpu()
-    weights = _kernel_weights(cfg, params)
+    weights = _kernel_weights(cfg, params, table)
     if bf16:
         mats = _MATMUL_WEIGHTS + ((14,) if value else ())
         weights = [w.astype(jnp.bfloat16) if i in mats else w for i, w in enumerate(weights)]
     acts = jnp.swapaxes(actions[..., 0], 1, 2)               # [B, H, K]: a step's row contiguous
+    pieces = []
+    if table is not None:
+        acts, p = action_table.locate(table, acts)
+        pieces = [p]
 
     def full(x):
         nd = x.ndim
         return pl.BlockSpec(x.shape, lambda i, j, nd=nd: (0,) * nd)
 
-    in_specs = ([pl.BlockSpec((1, 2 * u), lambda i, j: (i, 0)),
-                 pl.BlockSpec((1, steps, block), lambda i, j: (i, 0, j))]
-                + [full(w) for w in weights])
+    row_spec = pl.BlockSpec((1, steps, block), lambda i, j: (i, 0, j))
+    in_specs = ([pl.BlockSpec((1, 2 * u), lambda i, j: (i, 0)), row_spec]
+                + [row_spec] * len(pieces) + [full(w) for w in weights])
     out_spec = pl.BlockSpec((1, steps, block), lambda i, j: (i, 0, j))
     out_shape = jax.ShapeDtypeStruct((b, steps, k), jnp.float32)
     tf32 = cfg.model.matmul_precision != "highest"
     kernel = functools.partial(_kernel, horizon=steps, units=u, value=value, squash=squash,
-                               forget_bias=forget_bias, tf32=tf32, bf16=bf16)
+                               forget_bias=forget_bias, tf32=tf32, bf16=bf16,
+                               table=table is not None)
     extra = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
@@ -190,7 +220,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
         kernel, grid=(b, k // block), in_specs=in_specs,
         out_specs=[out_spec, out_spec] if value else out_spec,
         out_shape=[out_shape, out_shape] if value else out_shape,
-        interpret=interpret, **extra)(z, acts, *weights)
+        interpret=interpret, **extra)(z, acts, *pieces, *weights)
     back = lambda x: jnp.swapaxes(x, 1, 2)[:, :, :horizon]
     if value:
         return back(outs[0]), back(outs[1])

@@ -481,9 +481,10 @@ class Graph:
             lanes.static(self.cfg), num_sequences)
 
     def uses_table(self, num_actions: int) -> bool:
-        """Whether ``rollout``'s array ops take the LSTM inputs from ``gcgjax.action_table``
-        (``model.planner_inputs``; where the fused kernel runs, it computes them itself), for a
-        rollout of ``num_actions`` actions (B x K x H) on one set of params."""
+        """Whether ``rollout`` takes the LSTM inputs from ``gcgjax.action_table``
+        (``model.planner_inputs``), for a rollout of ``num_actions`` actions (B x K x H) on one
+        set of params. The array ops look them up; the fused kernel does so only for
+        ``planner_inputs="table"`` in f32, and otherwise runs the action branch and W itself."""
         m = self.cfg.model
         if m.planner_inputs == "direct" or not action_table.supported(m.action_dim, m.action_fc):
             return False
@@ -492,8 +493,8 @@ class Graph:
     def rollout(self, params: dict, z: jax.Array, actions: jax.Array) -> jax.Array:
         """``predict`` without gradient, for the planner: f32[B, 2u], f32[B, K, H, A] -> f32[B, K, H].
 
-        Runs the fused kernel (gcgjax.fused) where ``uses_kernel``, else ``predict`` (with the LSTM
-        inputs from the action table where ``uses_table``)."""
+        Runs the fused kernel (gcgjax.fused) where ``uses_kernel``, else ``predict``; either takes
+        the LSTM inputs from the action table where ``uses_table`` (the kernel: see there)."""
         m = self.cfg.model
         bf16 = m.planner_dtype == "bfloat16"
         if not self.uses_kernel(actions.shape[1]):
@@ -522,9 +523,16 @@ class Graph:
                                   method=GCGNet.heads)
             f32 = lambda x: None if x is None else x.astype(jnp.float32)
             return combine(self.cfg, f32(y), f32(v))  # D5's cumulative sum in f32
+        table = None
+        # "table" only, not "auto": the kernel's lookups are not yet timed on a GPU against its
+        # own branch and W products (experiments/gpu_perf.sh kernel_table).
+        n = math.prod(actions.shape[:3])
+        if not bf16 and m.planner_inputs == "table" and self.uses_table(n):
+            q = params["params"]  # the kernel looks W x up as the array ops' table path does
+            table = action_table.build(q["action_fc"], q["lstm"]["W"])
         y, v = fused.rollout_heads(lanes.static(self.cfg), params, z, actions,
                                    squash=m.lstm_squash == "tanh", forget_bias=FORGET_BIAS,
-                                   bf16=bf16)
+                                   bf16=bf16, table=table)
         return combine(self.cfg, y, v)
 
     def apply(self, params: dict, obs: jax.Array, actions: jax.Array) -> jax.Array:

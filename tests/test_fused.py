@@ -38,6 +38,43 @@ def test_kernel_outputs_equal_array_ops(name, squash):
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=2e-5, atol=2e-5)
 
 
+@pytest.mark.parametrize("name", ["collision_nobootstrap", "dql"])
+def test_kernel_looks_w_x_up_in_the_action_table_as_the_array_ops_do(name, monkeypatch):
+    """With the table (planner_inputs), the kernel reads W x from the table's rows in place of
+    the action branch and W: the array ops' table path to rounding, and the direct path to the
+    table's own rounding."""
+    from gcgjax import action_table
+    tables = []
+    given = fused.rollout_heads
+    monkeypatch.setattr(fused, "rollout_heads",
+                        lambda *a, **kw: tables.append(kw.get("table")) or given(*a, **kw))
+    inputs = lambda c, how: dataclasses.replace(c, model=dataclasses.replace(  # noqa: E731
+        c.model, planner_inputs=how))
+    cfg = inputs(_cfg(name, "pallas"), "table")
+    g = Graph(cfg)
+    params = perturbed_params(cfg)
+    z = jax.random.normal(jax.random.key(7), (2, 2 * cfg.model.lstm_units))
+    acts = jax.random.uniform(jax.random.key(8), (2, 256, cfg.horizon, 1), minval=-1, maxval=1)
+    assert g.uses_kernel(256) and g.uses_table(acts.size)
+    got = np.asarray(jax.jit(g.rollout)(params, z, acts))
+    assert len(tables) == 1 and isinstance(tables[0], action_table.Table)
+    arrays = Graph(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model,
+                                                                      planner_kernel="xla")))
+    np.testing.assert_allclose(got, np.asarray(jax.jit(arrays.rollout)(params, z, acts)),
+                               rtol=1e-5, atol=1e-5)
+    direct = Graph(inputs(cfg, "direct"))
+    np.testing.assert_allclose(got, np.asarray(jax.jit(direct.rollout)(params, z, acts)),
+                               rtol=2e-5, atol=2e-5)
+    assert tables[-1] is None  # "direct": the kernel runs the branch and W
+    jax.jit(Graph(inputs(cfg, "auto")).rollout)(params, z, acts)
+    assert tables[-1] is None  # and "auto" (the default) too, until the lookups are timed
+    # bf16 planning keeps the kernel's own branch and W (its table path is f32 only)
+    bf16 = Graph(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model,
+                                                                    planner_dtype="bfloat16")))
+    jax.jit(bf16.rollout)(params, z, acts)
+    assert tables[-1] is None
+
+
 def test_kernel_in_its_smaller_blocks_equals_array_ops():
     """K not a multiple of the 128-sequence block: the kernel runs in 32-sequence programs."""
     k = 96
@@ -130,6 +167,12 @@ def test_kernels_lower_to_triton_for_a_gpu():
                                                          interpret=False),
                      params, *seeds(jnp.zeros((2, 128)), jnp.zeros((2, 256, 16, 1))))
         assert "xla.gpu.triton" in text
+    from gcgjax import action_table  # the table path (f32): the rows gathered on chip
+    table = lambda p: action_table.build(p["params"]["action_fc"], p["params"]["lstm"]["W"])  # noqa: E731
+    f32 = _cfg("collision_nobootstrap", "pallas")
+    text = lower(lambda p, z, a: fused.rollout_heads(f32, p, z, a, table=table(p), interpret=False),
+                 params, *seeds(jnp.zeros((2, 128)), jnp.zeros((2, 256, 16, 1))))
+    assert "xla.gpu.triton" in text
     n, t, u = 32, 16, 64
     fwd = lambda *a: fused.lstm_forward(*a, squash=True, forget_bias=1.0, tf32=True,
                                         interpret=False)

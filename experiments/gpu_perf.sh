@@ -7,7 +7,8 @@
 #                                                         # ops at SEEDS (default "8 16 32")
 #   bash experiments/gpu_perf.sh kernel_table ["SEEDS"]   # the planner kernel looking W x up
 #                                                         # in the action table against its own
-#                                                         # products, at SEEDS (64 128 16)
+#                                                         # products, at SEEDS (64 128); with
+#                                                         # the table at 3 seeds
 #   bash experiments/gpu_perf.sh cand                     # the candidate patches alone (and
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh cand64                   # this tree, then each candidate, at
@@ -216,9 +217,13 @@ if [ "$phase" = kernel_table ]; then  # the planner kernel with --planner-inputs
   # step) against the default "auto" (the kernel's own action branch and W), where "auto" takes
   # the kernel (from 8 seeds a device), one machine. Compiled for an H100 on a CPU at 64 seeds:
   # plan kernels 50 -> 85, plan writes 930 -> 2,818 MB a step (the two tables' builds)
-  s=${2:-64 128 16}
-  bench head 280 "" -- --seeds $s --repeats 3 --chunk 50
-  bench ktable 280 "" -- --seeds $s --repeats 3 --chunk 50 --planner-inputs table
+  # Then the kernel with the table at 3 seeds against head's 3-seed row (the array ops with the
+  # table; the kernel without it was 10% slower there, dd77958): with a third of the products a
+  # step, each program's recurrence is shorter.
+  s=${2:-64 128}
+  bench head 250 "" -- --seeds $s 3 --repeats 3 --chunk 50
+  bench ktable 230 "" -- --seeds $s --repeats 3 --chunk 50 --planner-inputs table
+  row3 ktable-pallas 90 "" --planner-kernel pallas --planner-inputs table
 fi
 if [ "$phase" = kernel_lanes ]; then  # where planner_kernel "auto" should switch to the kernel
   # (compile_options.AUTO_KERNEL_LANES, 8 since a24fabe's rows: 3.893 against 3.985 ms at 8

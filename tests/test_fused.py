@@ -95,6 +95,15 @@ def test_planner_picks_the_same_first_action_with_the_kernel():
     assert_same_plans(fast, plain, "action")
 
 
+def test_planner_picks_the_same_sequence_with_the_kernel_on_the_table():
+    table = lambda c: dataclasses.replace(c, model=dataclasses.replace(  # noqa: E731
+        c.model, planner_inputs="table"))
+    direct = lambda c: dataclasses.replace(c, model=dataclasses.replace(  # noqa: E731
+        c.model, planner_inputs="direct"))
+    assert_same_plans(table(_cfg("collision_nobootstrap", "pallas")),
+                      direct(_cfg("collision_nobootstrap", "xla")), "sequence")
+
+
 def test_unsupported_shapes_fall_back_to_array_ops():
     cfg = _cfg("collision_nobootstrap", "pallas")
     assert not fused.supported(cfg, 100)  # K not a multiple of the block

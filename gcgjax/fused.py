@@ -134,7 +134,8 @@ def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf3
 
 def _kernel_weights(cfg: Config, p: dict, table=None) -> list[jax.Array]:
     """The graph's parameters in the kernel's layout (gates as leading axis of 4); with ``table``
-    (``action_table.Table``) its slopes and intercepts in place of the action branch and W."""
+    (``action_table.Table``) its slopes and intercepts ([pieces, 4u], gate g in columns g*u to
+    (g+1)*u) in place of the action branch and W."""
     u = cfg.model.lstm_units
     q = p["params"]
     lstm = q["lstm"]

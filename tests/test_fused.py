@@ -177,7 +177,8 @@ def test_kernels_lower_to_triton_for_a_gpu():
                      params, *seeds(jnp.zeros((2, 128)), jnp.zeros((2, 256, 16, 1))))
         assert "xla.gpu.triton" in text
     from gcgjax import action_table  # the table path (f32): the rows gathered on chip
-    table = lambda p: action_table.build(p["params"]["action_fc"], p["params"]["lstm"]["W"])  # noqa: E731
+    def table(p):
+        return action_table.build(p["params"]["action_fc"], p["params"]["lstm"]["W"])
     f32 = _cfg("collision_nobootstrap", "pallas")
     text = lower(lambda p, z, a: fused.rollout_heads(f32, p, z, a, table=table(p), interpret=False),
                  params, *seeds(jnp.zeros((2, 128)), jnp.zeros((2, 256, 16, 1))))

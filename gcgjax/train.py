@@ -15,9 +15,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import os
 import re
 import sys
 import time
+import uuid
 from pathlib import Path
 
 PROG = "python -m gcgjax.train"
@@ -163,16 +165,46 @@ def prepare_out(opts) -> Path:
         if (out / "config.json").exists():
             raise UsageError(f"--out {out}: holds a run already; pass --resume to continue it or "
                              f"choose another folder")
-        if any(out.iterdir()):
+        if any(not p.name.startswith(_PROBE) for p in out.iterdir()):  # another process's probe
             raise UsageError(f"--out {out}: the folder holds other files (not a gcgjax run); "
                              f"choose a new or empty folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
+        # A name of this process's own: the processes of a multi-host run check one folder at
+        # once, and with one name one process's unlink took the other's probe.
+        probe = out / f"{_PROBE}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         probe.write_text("ok")
         probe.unlink()
     except OSError as e:
         raise UsageError(f"--out {out}: not writable ({e.strerror or e})") from None
+    return out
+
+
+_PROBE = ".write-test"
+"""The start of ``prepare_out``'s probe files' names (written and deleted at once)."""
+
+
+def prepare_run(opts, cfg) -> Path:
+    """``check_device_memory`` then ``prepare_out``, on every process of a multi-process run
+    (``--distributed``), which then agree: all go on, or all stop (UsageError, exit status 2)
+    if any process's check failed, where one stopping alone would leave the others waiting in
+    their first collective. Nothing is written to the run folder until every process has
+    checked it (the lead writes config.json first thing after), so a slower process cannot
+    find the faster one's run in it."""
+    problem = out = None
+    try:
+        check_device_memory(opts, cfg)
+        out = prepare_out(opts)
+    except UsageError as e:
+        problem = e
+    if opts.distributed:
+        from gcgjax import driver
+        (failed,) = driver.across_processes(int(problem is not None))  # also a barrier
+        if failed and problem is None:
+            raise UsageError("another process of this run stopped at its checks (its message "
+                             "says why)")
+    if problem is not None:
+        raise problem
     return out
 
 
@@ -198,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             opts, cfg = resolve(argv)
             from gcgjax import driver
             driver.connect(opts)
-            check_device_memory(opts, cfg)
-            out = prepare_out(opts)
+            out = prepare_run(opts, cfg)
         except UsageError as e:
             if str(e):
                 print(f"error: {e}", file=sys.stderr)

@@ -207,9 +207,32 @@ def test_out_must_be_new_empty_or_a_run(tmp_path, capsys, monkeypatch):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert prepare_out(RunOptions(out=str(empty))) == empty  # an empty folder is fine
+    # Another process of a multi-process run checking the same folder: its probe, in flight,
+    # is not "other files", and this process's own probe leaves it in place.
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / ".write-test-999-abcdef12").write_text("ok")
+    assert prepare_out(RunOptions(out=str(busy))) == busy
+    assert [p.name for p in busy.iterdir()] == [".write-test-999-abcdef12"]
     out = prepare_out(RunOptions(variant="dql"))  # no --out: the default, and it is said
     assert out.parent == Path("runs") and out.name.startswith("dql-")
     assert f"writing to {out}" in capsys.readouterr().out
+
+
+def test_a_check_failing_on_one_process_stops_every_process(tmp_path, monkeypatch):
+    """--distributed: each process checks, then all agree; a process whose own checks passed
+    stops too (exit 2) when another's failed, instead of waiting for it in a collective."""
+    from gcgjax import driver, train
+    from gcgjax.run_options import RunOptions
+    monkeypatch.setattr(train, "check_device_memory", lambda opts, cfg: None)
+    failed_elsewhere = []
+    monkeypatch.setattr(driver, "across_processes",
+                        lambda *v: (max([v[0], *failed_elsewhere]),))
+    opts = RunOptions(out=str(tmp_path / "run"), distributed=True)
+    assert train.prepare_run(opts, None) == tmp_path / "run"
+    failed_elsewhere.append(1)
+    with pytest.raises(train.UsageError, match="another process"):
+        train.prepare_run(opts, None)
 
 
 def _snapshot(folder):

@@ -152,6 +152,10 @@ def default_out(variant: str) -> Path:
     return Path(f"runs/{variant}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
+_PROBE = ".write-test"
+"""The start of ``prepare_out``'s probe files' names (written and deleted at once)."""
+
+
 def prepare_out(opts) -> Path:
     """Create/check the run folder (after every other check, before any compute). UsageError."""
     if opts.out is None:
@@ -178,10 +182,6 @@ def prepare_out(opts) -> Path:
     except OSError as e:
         raise UsageError(f"--out {out}: not writable ({e.strerror or e})") from None
     return out
-
-
-_PROBE = ".write-test"
-"""The start of ``prepare_out``'s probe files' names (written and deleted at once)."""
 
 
 def prepare_run(opts, cfg) -> Path:

@@ -148,18 +148,20 @@ def resolve(argv: list[str]):
     return opts, cfg
 
 
-def default_out(variant: str) -> Path:
-    return Path(f"runs/{variant}-{time.strftime('%Y%m%d-%H%M%S')}")
+def default_out(variant: str, when: float | None = None) -> Path:
+    """runs/VARIANT-YYYYmmdd-HHMMSS of ``when`` (epoch seconds; default now, local time)."""
+    return Path(f"runs/{variant}-{time.strftime('%Y%m%d-%H%M%S', time.localtime(when))}")
 
 
 _PROBE = ".write-test"
 """The start of ``prepare_out``'s probe files' names (written and deleted at once)."""
 
 
-def prepare_out(opts) -> Path:
-    """Create/check the run folder (after every other check, before any compute). UsageError."""
+def prepare_out(opts, when: float | None = None) -> Path:
+    """Create/check the run folder (after every other check, before any compute). UsageError.
+    ``when``: the time that names the default folder when no --out is given (default now)."""
     if opts.out is None:
-        out = default_out(opts.variant)
+        out = default_out(opts.variant, when)
         print(f"gcgjax: no --out given: writing to {out}", flush=True)
     else:
         out = Path(opts.out)
@@ -184,6 +186,17 @@ def prepare_out(opts) -> Path:
     return out
 
 
+def _agreed_now(opts) -> float:
+    """Now, in epoch seconds; in a multi-process run the latest process's, so that every
+    process names the same default run folder (each reading its own clock could straddle a
+    second, and each would checkpoint to a folder of its own)."""
+    now = int(time.time())
+    if not opts.distributed:
+        return now
+    from gcgjax import driver
+    return driver.across_processes(now)[0]
+
+
 def prepare_run(opts, cfg) -> Path:
     """``check_device_memory`` then ``prepare_out``, on every process of a multi-process run
     (``--distributed``), which then agree: all go on, or all stop (UsageError, exit status 2)
@@ -192,9 +205,10 @@ def prepare_run(opts, cfg) -> Path:
     checked it (the lead writes config.json first thing after), so a slower process cannot
     find the faster one's run in it."""
     problem = out = None
+    when = _agreed_now(opts) if opts.out is None else None  # a collective: before any check
     try:
         check_device_memory(opts, cfg)
-        out = prepare_out(opts)
+        out = prepare_out(opts, when)
     except UsageError as e:
         problem = e
     if opts.distributed:

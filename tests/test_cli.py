@@ -235,6 +235,20 @@ def test_a_check_failing_on_one_process_stops_every_process(tmp_path, monkeypatc
         train.prepare_run(opts, None)
 
 
+def test_processes_without_out_name_one_default_folder(tmp_path, monkeypatch):
+    """--distributed without --out: every process names the run folder from the same clock
+    reading (the latest process's), not each from its own, which could straddle a second."""
+    from gcgjax import driver, train
+    from gcgjax.run_options import RunOptions
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(train, "check_device_memory", lambda opts, cfg: None)
+    later = int(time.time()) + 3600  # another process's clock, an hour on
+    monkeypatch.setattr(driver, "across_processes",  # the clock, then the checks' failure flag
+                        lambda v: (max(v, later) if v > 1 else v,))
+    out = train.prepare_run(RunOptions(variant="dql", distributed=True), None)
+    assert out == train.default_out("dql", later) and out.is_dir()
+
+
 def _snapshot(folder):
     return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else None,
                                          p.stat().st_mtime_ns) for p in sorted(folder.rglob("*"))}

@@ -36,7 +36,7 @@ import tyro  # noqa: E402
 
 from envs import camera  # noqa: E402
 from envs.hallway import CameraBackend, EnvConfig, HallwayEnv  # noqa: E402
-from gcgjax.config import with_field_help  # noqa: E402
+from envs.cli_help import with_field_help  # noqa: E402
 
 
 def timed(fn, *args, repeats: int):

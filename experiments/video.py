@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import envs  # noqa: E402
 from envs.render import draw_plan  # noqa: E402
-from gcgjax.config import with_field_help  # noqa: E402
+from envs.cli_help import with_field_help  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)

@@ -484,13 +484,6 @@ def _tuples(v: Any) -> Any:
 
 
 # ------------------------------------------------------------------ command line
-def with_field_help(cls: type) -> type:
-    """``envs.cli_help.with_field_help``: ``cls`` with its fields' docstrings as one-paragraph
-    help texts for tyro. Imported when called: ``envs``' package import loads the simulator."""
-    from envs.cli_help import with_field_help as given
-    return given(cls)
-
-
 def parse_args(args: list[str], default: Config | None = None) -> Config:
     """A Config from command-line flags on ``default`` (tyro: the one way to override a config),
     e.g. ``parse_args(["--horizon=4", "--planner.num-samples=256"], variants.get("dql"))``.
@@ -498,6 +491,8 @@ def parse_args(args: list[str], default: Config | None = None) -> Config:
     Raises ``ValueError`` on an unknown flag or a bad value (tyro prints what was wrong).
     """
     import tyro
+
+    from envs.cli_help import with_field_help  # here: envs' package import loads the simulator
     try:
         return tyro.cli(with_field_help(Config), args=list(args), default=default or Config())
     except SystemExit as e:

@@ -48,6 +48,7 @@ def target_config(variant: str, preset: str, overrides: list[str], source: Confi
 
     import tyro
 
+    from envs.cli_help import with_field_help
     from gcgjax import config as config_mod
     from gcgjax import presets, variants
 
@@ -58,7 +59,7 @@ def target_config(variant: str, preset: str, overrides: list[str], source: Confi
     if not overrides:
         return base
     try:
-        return tyro.cli(config_mod.with_field_help(config_mod.Config), default=base,
+        return tyro.cli(with_field_help(config_mod.Config), default=base,
                         args=overrides, prog="gcgjax.offline")
     except SystemExit as e:
         raise ValueError(f"bad Config override(s) {overrides}") from e

@@ -55,7 +55,7 @@ def _quiet_optional_backends() -> None:
 def _tyro(cls, argv: list[str], default, **kw):
     import tyro
 
-    from gcgjax.config import with_field_help
+    from envs.cli_help import with_field_help
     try:
         return tyro.cli(with_field_help(cls), args=argv, default=default, prog=PROG,
                         description=DESCRIPTION, **kw)

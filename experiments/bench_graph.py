@@ -6,9 +6,16 @@
 Prints a table: per seed count, the planning call (B observations per seed, K sequences, H
 steps) and the update step (batch, H) as (a) one jitted call per call, dispatch included, and
 (b) the per-call time of `--scan` calls fused in one lax.scan (what the training loop sees);
-XLA's FLOP count and bytes accessed per call (cost analysis), achieved TFLOP/s and its fraction
-of the peak of the pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32 494, bf16
-989 TFLOP/s; n/a elsewhere unless --peak-tflops). A benchmark, not a test.
+XLA's FLOP count per call, counted on the program as traced (before XLA's GPU passes), and the
+compiled program's own count beside it; bytes accessed per call; achieved TFLOP/s and its
+fraction of the peak of the pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32
+494, bf16 989 TFLOP/s; n/a elsewhere unless --peak-tflops). A benchmark, not a test.
+
+Why two FLOP counts: the compiled GPU program's cost analysis counts a batched product in a
+Triton GEMM fusion as one batch element, so it undercounts vmapped seeds (H100, jax 0.11.2, the
+plan: 5.34 GFLOP at 1 seed and 5.93 at 8, where the traced program counts 5.33 and 42.63). A
+Pallas kernel (``--planner-kernel``; "auto" resolves for the seeds as in training) is opaque to
+both counts: its rows are marked "k" and count only the work outside it.
 """
 from __future__ import annotations
 
@@ -20,7 +27,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from gcgjax import learner, planner, variants
+from gcgjax import compile_options, learner, planner, variants
 from gcgjax.batch import Batch
 from gcgjax.config import parse_args
 from gcgjax.graph import Graph, num_params
@@ -28,19 +35,29 @@ from gcgjax.graph import Graph, num_params
 H100_PEAK_TFLOPS = {"highest": ("fp32", 67.0), "high": ("TF32", 494.0), "default": ("TF32", 494.0)}
 
 
-def compiled_and_cost(fn, *args):
-    """(compiled fn, XLA's FLOP count of one call, its bytes accessed) — compiled once, timed as
-    is. Bytes accessed is XLA's per-op sum (an upper bound on memory traffic)."""
-    compiled = jax.jit(fn).lower(*args).compile()
+def _cost(stage) -> dict:
+    """XLA's cost analysis of a lowered or compiled stage as a dict ({} where there is none, as
+    for a deviceless GPU compile)."""
     try:
-        ca = compiled.cost_analysis()
-        if isinstance(ca, (list, tuple)):
-            ca = ca[0]
-        flops = float(ca.get("flops", float("nan")))
-        nbytes = float(ca.get("bytes accessed", float("nan")))
+        ca = stage.cost_analysis()
     except Exception:  # noqa: BLE001 - cost analysis is best effort
-        flops = nbytes = float("nan")
-    return compiled, flops, nbytes
+        return {}
+    if isinstance(ca, (list, tuple)):
+        ca = ca[0] if ca else None
+    return dict(ca or {})
+
+
+def compiled_and_cost(fn, *args):
+    """(compiled fn, FLOPs of one call as traced, FLOPs as compiled, bytes accessed as compiled)
+    — compiled once, timed as is. The traced count is the program before XLA's passes (it scales
+    with vmapped seeds; the compiled GPU count may not: module docstring). Bytes accessed is
+    XLA's per-op sum (an upper bound on memory traffic)."""
+    lowered = jax.jit(fn).lower(*args)
+    compiled = lowered.compile()
+    nan = float("nan")
+    traced, built = _cost(lowered), _cost(compiled)
+    return (compiled, float(traced.get("flops", nan)), float(built.get("flops", nan)),
+            float(built.get("bytes accessed", nan)))
 
 
 def time_calls(fn, args, iters: int) -> float:
@@ -69,6 +86,7 @@ def main() -> None:
     ap.add_argument("--lstm-inputs", default=None, choices=[None, "precompute", "per_step"])
     ap.add_argument("--planner-inputs", default=None, choices=[None, "direct", "table"])
     ap.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])
+    ap.add_argument("--planner-kernel", default=None, choices=[None, "auto", "pallas", "xla"])
     ap.add_argument("--iters", type=int, default=20, help="timed calls per measurement")
     ap.add_argument("--scan", type=int, default=10, help="calls fused in one lax.scan (0: skip)")
     ap.add_argument("--peak-tflops", type=float, default=None, help="override the peak")
@@ -78,12 +96,12 @@ def main() -> None:
     for k, v in (("model.matmul_precision", a.precision), ("model.conv_impl", a.conv_impl),
                  ("model.lstm_inputs", a.lstm_inputs), ("planner.kind", a.planner),
                  ("model.planner_inputs", a.planner_inputs),
-                 ("model.planner_dtype", a.planner_dtype)):
+                 ("model.planner_dtype", a.planner_dtype),
+                 ("model.planner_kernel", a.planner_kernel)):
         if v is not None:
             ov[k] = v
     cfg = parse_args([f"--{k.replace('_', '-')}={v}" for k, v in ov.items()],
                      variants.get(a.variant))
-    graph = Graph(cfg)
     m = cfg.model
     dev = jax.devices()[0]
     if a.peak_tflops is not None:
@@ -103,8 +121,9 @@ def main() -> None:
     key = jax.random.key(0)
     one = learner.init(cfg, key)
     print(f"params: {num_params(one.params):,}")
-    hdr = (f"{'seeds':>5} | {'call':>6} | {'ms/call':>8} | {'ms in scan':>10} | "
-           f"{'GFLOP/call':>10} | {'GB/call':>8} | {'TFLOP/s':>8} | {'% peak':>6}")
+    hdr = (f"{'seeds':>5} | {'call':>7} | {'ms/call':>8} | {'ms in scan':>10} | "
+           f"{'GFLOP/call':>10} | {'compiled':>8} | {'GB/call':>8} | {'TFLOP/s':>8} | "
+           f"{'% peak':>6}")
     print(hdr)
     print("-" * len(hdr))
     h, w, f = m.obs_shape
@@ -123,7 +142,11 @@ def main() -> None:
             done=(jax.random.uniform(kb[2], (s, a.batch, n)) < 0.02).astype(jnp.float32))
         keys = jax.random.split(ks[3], s)
 
-        plan_v = jax.vmap(partial(planner.plan, cfg, graph))
+        # "auto" resolves for s seeds a device, as the training loop's does.
+        cfg_s = compile_options.with_lanes(cfg, s)
+        graph_s = Graph(cfg_s)
+        kernel = graph_s.uses_kernel(a.samples)
+        plan_v = jax.vmap(partial(planner.plan, cfg_s, graph_s))
         update_v = jax.vmap(partial(learner.update, cfg))
 
         def plan_call(params, obs, keys):
@@ -146,17 +169,20 @@ def main() -> None:
             return jax.lax.scan(body, states, jnp.arange(a.scan))[0]
 
         for name, call, scan, args in (
-                ("plan", plan_call, plan_scan, (states.params, obs, keys)),
+                ("plan k" if kernel else "plan", plan_call, plan_scan, (states.params, obs, keys)),
                 ("update", update_call, update_scan, (states, batch, keys))):
-            compiled, flops, nbytes = compiled_and_cost(call, *args)
+            compiled, flops, built, nbytes = compiled_and_cost(call, *args)
             t_call = time_calls(compiled, args, a.iters)
             t_scan = (time_calls(jax.jit(scan), args, max(a.iters // a.scan, 3)) / a.scan
                       if a.scan else float("nan"))
             best = min(t_call, t_scan) if a.scan else t_call
             tflops = flops / best / 1e12
             pk = f"{100 * tflops / peak:6.2f}" if peak else f"{'n/a':>6}"
-            print(f"{s:>5} | {name:>6} | {1e3 * t_call:8.3f} | {1e3 * t_scan:10.3f} | "
-                  f"{flops / 1e9:10.2f} | {nbytes / 1e9:8.2f} | {tflops:8.2f} | {pk}")
+            print(f"{s:>5} | {name:>7} | {1e3 * t_call:8.3f} | {1e3 * t_scan:10.3f} | "
+                  f"{flops / 1e9:10.2f} | {built / 1e9:8.2f} | {nbytes / 1e9:8.2f} | "
+                  f"{tflops:8.2f} | {pk}")
+    print("GFLOP/call: XLA's count of the traced program; compiled: the compiled program's own "
+          "(undercounts vmapped GEMMs on a GPU); k: the planner's Pallas kernel, not counted.")
     print("goal on one H100: plan <= 0.5 ms and update <= 0.5 ms for one seed, near-flat to 8.")
 
 

@@ -244,3 +244,18 @@ def test_bench_save_times_the_drivers_save_and_leaves_nothing(tmp_path, capsys):
     assert got["carry_bytes"] > 401 * 64 * 36  # at least the tiny replay's frames
     assert 0 < got["held_s"] <= got["files_s"] and got["sync_s"] > 0
     assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_graph_counts_the_flops_of_vmapped_products_per_seed():
+    """The traced count bench_graph reports scales with vmapped seeds: 2 m n k per product and
+    seed, counted by hand (the compiled GPU count does not: its module docstring)."""
+    import jax
+    import jax.numpy as jnp
+    from experiments.bench_graph import compiled_and_cost
+    s, m, k, n = 8, 32, 48, 16
+    fn = jax.vmap(lambda x, y: x @ y)
+    x, y = jnp.ones((s, m, k)), jnp.ones((s, k, n))
+    compiled, traced, built, nbytes = compiled_and_cost(fn, x, y)
+    assert traced == 2 * s * m * n * k
+    assert float(compiled(x, y)[0, 0, 0]) == k
+    assert nbytes >= 4 * s * (m * k + k * n + m * n)

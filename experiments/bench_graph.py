@@ -6,25 +6,28 @@
 Prints a table: per seed count, the planning call (B observations per seed, K sequences, H
 steps) and the update step (batch, H) as (a) one jitted call per call, dispatch included, and
 (b) the per-call time of `--scan` calls fused in one lax.scan (what the training loop sees);
-XLA's FLOP count per call, counted on the program as traced (before XLA's GPU passes), and the
-compiled program's own count beside it; bytes accessed per call; achieved TFLOP/s and its
+the FLOPs of its matrix products per call, counted on the program as traced (``gemm_flops``), and
+XLA's count of the compiled program beside it; bytes accessed per call; achieved TFLOP/s and its
 fraction of the peak of the pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32
 494, bf16 989 TFLOP/s; n/a elsewhere unless --peak-tflops). A benchmark, not a test.
 
-Why two FLOP counts: the compiled GPU program's cost analysis counts a batched product in a
-Triton GEMM fusion as one batch element, so it undercounts vmapped seeds (H100, jax 0.11.2, the
-plan: 5.34 GFLOP at 1 seed and 5.93 at 8, where the traced program counts 5.33 and 42.63). A
-Pallas kernel (``--planner-kernel``; "auto" resolves for the seeds as in training) is opaque to
-both counts: its rows are marked "k" and count only the work outside it.
+Why two FLOP counts: XLA's cost analysis of the compiled GPU program undercounts vmapped seeds
+where it fuses a batched product into a Triton GEMM (jax 0.11.2, the plan: 5.34 GFLOP at 1 seed
+and 15.16 at 3, but 5.93 at 8 and 16.21 at 32, on an H100 and an H200, where XLA's CPU count is
+5.67 a seed at 1 and 8), and it cannot see into a Pallas kernel (``--planner-kernel``; "auto"
+resolves for the seeds as in training, rows marked "k"). The traced count sees both. Each
+program compiles with the training loop's options for its seeds (``compile_options.jit``).
 """
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from functools import partial
 
 import jax
+import jax.extend.core as jex
 import jax.numpy as jnp
 
 from gcgjax import compile_options, learner, planner, variants
@@ -33,6 +36,44 @@ from gcgjax.config import parse_args
 from gcgjax.graph import Graph, num_params
 
 H100_PEAK_TFLOPS = {"highest": ("fp32", 67.0), "high": ("TF32", 494.0), "default": ("TF32", 494.0)}
+
+
+def _jaxprs(v):
+    """The jaxprs held by one equation parameter (a jaxpr, a closed one, or a tuple of them)."""
+    if isinstance(v, jex.ClosedJaxpr):
+        return [v.jaxpr]
+    if isinstance(v, jex.Jaxpr):
+        return [v]
+    if isinstance(v, (tuple, list)):
+        return [j for x in v for j in _jaxprs(x)]
+    return []
+
+
+def gemm_flops(jaxpr) -> float:
+    """2 x multiply-adds of every dot_general in ``jaxpr``, batch dimensions included: a scan's
+    body counts ``length`` times, a Pallas kernel's body once per program of its grid, a cond's
+    costliest branch once, a while loop's body once (its trips are not known). Elementwise work
+    is left out. Platform-independent, unlike XLA's cost analysis (module docstring)."""
+    total = 0.0
+    for e in jaxpr.eqns:
+        name = e.primitive.name
+        if name == "dot_general":
+            (lc, _), _ = e.params["dimension_numbers"]
+            lhs = e.invars[0].aval.shape
+            out = e.outvars[0].aval.shape
+            total += 2.0 * math.prod(out) * math.prod(lhs[i] for i in lc)
+            continue
+        inner = [j for v in e.params.values() for j in _jaxprs(v)]
+        if not inner:
+            continue
+        if name == "cond":
+            total += max(gemm_flops(j) for j in inner)
+            continue
+        times = e.params.get("length", 1) if name == "scan" else 1
+        if name == "pallas_call":
+            times = math.prod(e.params["grid_mapping"].grid)
+        total += times * sum(gemm_flops(j) for j in inner)
+    return total
 
 
 def _cost(stage) -> dict:
@@ -47,17 +88,16 @@ def _cost(stage) -> dict:
     return dict(ca or {})
 
 
-def compiled_and_cost(fn, *args):
-    """(compiled fn, FLOPs of one call as traced, FLOPs as compiled, bytes accessed as compiled)
-    — compiled once, timed as is. The traced count is the program before XLA's passes (it scales
-    with vmapped seeds; the compiled GPU count may not: module docstring). Bytes accessed is
-    XLA's per-op sum (an upper bound on memory traffic)."""
-    lowered = jax.jit(fn).lower(*args)
-    compiled = lowered.compile()
+def compiled_and_cost(fn, *args, jit=jax.jit):
+    """(compiled fn, GEMM FLOPs of one call as traced, XLA's FLOPs as compiled, bytes accessed
+    as compiled) — compiled once, timed as is. The traced count (``gemm_flops``) scales with
+    vmapped seeds and sees into Pallas kernels; the compiled GPU count may do neither (module
+    docstring). Bytes accessed is XLA's per-op sum (an upper bound on memory traffic)."""
+    compiled = jit(fn).lower(*args).compile()
+    built = _cost(compiled)
     nan = float("nan")
-    traced, built = _cost(lowered), _cost(compiled)
-    return (compiled, float(traced.get("flops", nan)), float(built.get("flops", nan)),
-            float(built.get("bytes accessed", nan)))
+    return (compiled, gemm_flops(jax.make_jaxpr(fn)(*args).jaxpr),
+            float(built.get("flops", nan)), float(built.get("bytes accessed", nan)))
 
 
 def time_calls(fn, args, iters: int) -> float:
@@ -147,6 +187,7 @@ def main() -> None:
         graph_s = Graph(cfg_s)
         kernel = graph_s.uses_kernel(a.samples)
         plan_v = jax.vmap(partial(planner.plan, cfg_s, graph_s))
+        jit = partial(compile_options.jit, cfg_s, lanes=s)  # the training loop's options
         update_v = jax.vmap(partial(learner.update, cfg))
 
         def plan_call(params, obs, keys):
@@ -171,9 +212,9 @@ def main() -> None:
         for name, call, scan, args in (
                 ("plan k" if kernel else "plan", plan_call, plan_scan, (states.params, obs, keys)),
                 ("update", update_call, update_scan, (states, batch, keys))):
-            compiled, flops, built, nbytes = compiled_and_cost(call, *args)
+            compiled, flops, built, nbytes = compiled_and_cost(call, *args, jit=jit)
             t_call = time_calls(compiled, args, a.iters)
-            t_scan = (time_calls(jax.jit(scan), args, max(a.iters // a.scan, 3)) / a.scan
+            t_scan = (time_calls(jit(scan), args, max(a.iters // a.scan, 3)) / a.scan
                       if a.scan else float("nan"))
             best = min(t_call, t_scan) if a.scan else t_call
             tflops = flops / best / 1e12
@@ -181,8 +222,9 @@ def main() -> None:
             print(f"{s:>5} | {name:>7} | {1e3 * t_call:8.3f} | {1e3 * t_scan:10.3f} | "
                   f"{flops / 1e9:10.2f} | {built / 1e9:8.2f} | {nbytes / 1e9:8.2f} | "
                   f"{tflops:8.2f} | {pk}")
-    print("GFLOP/call: XLA's count of the traced program; compiled: the compiled program's own "
-          "(undercounts vmapped GEMMs on a GPU); k: the planner's Pallas kernel, not counted.")
+    print("GFLOP/call: the traced program's matrix products (the Pallas kernel's too); compiled: "
+          "XLA's count of the compiled program (undercounts vmapped GEMMs on a GPU, and 'plan k' "
+          "rows' Pallas kernel).")
     print("goal on one H100: plan <= 0.5 ms and update <= 0.5 ms for one seed, near-flat to 8.")
 
 

@@ -247,15 +247,52 @@ def test_bench_save_times_the_drivers_save_and_leaves_nothing(tmp_path, capsys):
 
 
 def test_bench_graph_counts_the_flops_of_vmapped_products_per_seed():
-    """The traced count bench_graph reports scales with vmapped seeds: 2 m n k per product and
-    seed, counted by hand (the compiled GPU count does not: its module docstring)."""
+    """bench_graph's FLOP count scales with vmapped seeds and scan steps: 2 m n k per product, by
+    hand (XLA's compiled GPU count does not: bench_graph's docstring)."""
     import jax
     import jax.numpy as jnp
     from experiments.bench_graph import compiled_and_cost
-    s, m, k, n = 8, 32, 48, 16
-    fn = jax.vmap(lambda x, y: x @ y)
-    x, y = jnp.ones((s, m, k)), jnp.ones((s, k, n))
-    compiled, traced, built, nbytes = compiled_and_cost(fn, x, y)
-    assert traced == 2 * s * m * n * k
-    assert float(compiled(x, y)[0, 0, 0]) == k
-    assert nbytes >= 4 * s * (m * k + k * n + m * n)
+    s, m, k, n, steps = 8, 32, 48, 48, 5
+
+    def fn(x, y):  # steps products of (m, k) by (k, n) a seed
+        return jax.lax.scan(lambda c, _: (jnp.tanh(c @ y), ()), x, None, length=steps)[0]
+
+    fn = jax.vmap(fn, in_axes=(0, None))
+    x, y = jnp.ones((s, m, k)), jnp.full((k, n), 0.01)
+    compiled, flops, xla_flops, nbytes = compiled_and_cost(fn, x, y)
+    assert flops == 2 * s * m * n * k * steps
+    assert compiled(x, y).shape == (s, m, n)
+    assert nbytes >= 4 * (s * m * k + k * n)
+
+
+def test_bench_graph_counts_the_planner_kernels_products_as_the_array_ops():
+    """The plan's GEMM count sees into the Pallas kernel (interpret mode here): the kernel's
+    products equal the direct array path's to 0.1%, the table path's are fewer, and two seeds
+    count twice one."""
+    from functools import partial
+    import jax
+    import jax.numpy as jnp
+    from experiments.bench_graph import gemm_flops
+    from gcgjax import learner, planner, variants
+    from gcgjax.config import parse_args
+    from gcgjax.graph import Graph
+
+    def count(seeds, *flags):
+        cfg = parse_args(["--planner.num-samples=256", *flags],
+                         variants.get("collision_nobootstrap"))
+        graph = Graph(cfg)
+        states = jax.eval_shape(jax.vmap(partial(learner.init, cfg)),
+                                jax.random.split(jax.random.key(0), seeds))
+        obs = jax.ShapeDtypeStruct((seeds, 2, *cfg.model.obs_shape), jnp.uint8)
+        keys = jax.eval_shape(lambda: jax.random.split(jax.random.key(0), seeds))
+        plan = jax.vmap(partial(planner.plan, cfg, graph))
+        assert graph.uses_kernel(256) == ("--model.planner-kernel=pallas" in flags)
+        return gemm_flops(jax.make_jaxpr(lambda *a: plan(*a).value)(states.params, obs,
+                                                                     keys).jaxpr)
+
+    direct = count(1, "--model.planner-kernel=xla", "--model.planner-inputs=direct")
+    kernel = count(1, "--model.planner-kernel=pallas")
+    table = count(1, "--model.planner-kernel=xla", "--model.planner-inputs=table")
+    assert abs(kernel - direct) < 1e-3 * direct
+    assert table < 0.8 * direct
+    assert count(2, "--model.planner-kernel=pallas") == 2 * kernel

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -129,11 +130,17 @@ class AnalyticCollider:
             return q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
 
         phi = (np.sqrt(5.0) - 1) / 2
-        lo, hi = jnp.zeros(r.shape, q0[0].dtype), jnp.ones(r.shape, q0[0].dtype)
-        for _ in range(_GOLDEN_ITERS):  # dist2 is convex in t: keep the bracket holding the minimum
+
+        def shrink(bracket, _):  # dist2 is convex in t: keep the bracket holding the minimum
+            lo, hi = bracket
             m1, m2 = hi - phi * (hi - lo), lo + phi * (hi - lo)
             left = dist2(m1) <= dist2(m2)
-            lo, hi = jnp.where(left, lo, m1), jnp.where(left, m2, hi)
+            return (jnp.where(left, lo, m1), jnp.where(left, m2, hi)), None
+
+        # Traced once, unrolled when lowered: the same straight-line program as a Python loop
+        # (no device loop), for a 32nd of the tracing (most of an env step's, every process).
+        bracket = (jnp.zeros(r.shape, q0[0].dtype), jnp.ones(r.shape, q0[0].dtype))
+        (lo, hi), _ = jax.lax.scan(shrink, bracket, None, length=_GOLDEN_ITERS, unroll=True)
         d2 = jnp.minimum(jnp.minimum(dist2(jnp.zeros_like(lo)), dist2(jnp.ones_like(lo))), dist2((lo + hi) / 2))
         return d2 < r * r
 

@@ -55,6 +55,8 @@ from gcgjax import compile_options, presets, variants
 from gcgjax.loop import Trainer, seed_keys
 
 PARTS = ("plan", "env", "replay", "learn", "eval_params")
+# A scope naming a part: "/plan/" (or at the end), or wrapped by transforms, "/vmap(plan)/".
+_PART = re.compile(r"/(?:[\w.]+\()*(" + "|".join(PARTS) + r")\)*(?=/|$)")
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?op_name=\"([^\"]*)\"")
 
 
@@ -352,15 +354,10 @@ def step_body(hlo_text: str) -> str | None:
 
 
 def part_of(op_name: str) -> str:
-    """The Alg. 1 part a scope path names (first match in PARTS order of appearance)."""
-    best, pos = "other", len(op_name) + 1
-    for p in PARTS:
-        i = op_name.find(f"/{p}/")
-        if i == -1 and op_name.endswith(f"/{p}"):
-            i = len(op_name) - len(p) - 1
-        if 0 <= i < pos:
-            best, pos = p, i
-    return best
+    """The Alg. 1 part a scope path names: its first scope that is a part, bare ("/plan/") or
+    under transforms ("/vmap(plan)/", as the lanes' vmap inside the chunk's scan names it)."""
+    m = _PART.search(op_name)
+    return m.group(1) if m else "other"
 
 
 def device_events(trace: dict) -> list[dict]:

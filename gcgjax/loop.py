@@ -310,9 +310,25 @@ class Trainer:
         Lanes run in step (they start together), so lane 0's step tells every lane's: the eval
         car's turn is then unbatched and a real branch, not both branches and a select."""
         start = c.step[0]
-        if not values:
-            return jax.vmap(lambda cc: self.run_chunk(cc, num_steps, start=start))(c)
-        return jax.vmap(lambda cc, lv: self.run_chunk(cc, num_steps, lv, start))(c, values)
+        traced = {}  # one lane's step log leaves and structure as traced
+
+        def lane_step(cc, lv, now):
+            cc, log = self.for_lane(lv).step(cc, now)
+            traced["leaves"], traced["tree"] = jax.tree.flatten(log)
+            return cc, _pack(traced["leaves"])
+
+        # The scan over steps of the vmapped step, not the vmap of run_chunk's scan: the same
+        # program, but the step is traced once under the vmap, where vmapping a scan traces its
+        # body and then batches the body's jaxpr again (half of a chunk's tracing).
+        def body(cc, i):
+            if not values:
+                return jax.vmap(lambda one: lane_step(one, None, start + i))(cc)
+            return jax.vmap(lambda one, lv: lane_step(one, lv, start + i))(cc, values)
+
+        c, packed = jax.lax.scan(body, c, jnp.arange(num_steps))
+        packed = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), packed)  # [lanes, steps, n]
+        leaves = jax.vmap(lambda p: _unpack(p, traced["leaves"]))(packed)
+        return c, jax.tree.unflatten(traced["tree"], leaves)
 
 
 def seed_keys(seeds) -> jax.Array:

@@ -2,8 +2,8 @@
 
 ``Trainer(cfg)`` holds the static parts (config, worlds, graph, replay sizes); its methods are pure
 functions of ``Carry`` (one seed's whole state). ``run_chunk`` scans ``Trainer.step`` over a chunk
-of env steps and ``run_lanes`` vmaps that over seeds; the Python driver (``gcgjax.driver``) logs
-and checkpoints between chunks.
+of env steps and ``run_lanes`` computes that for all seeds at once (a scan of the vmapped step); the
+Python driver (``gcgjax.driver``) logs and checkpoints between chunks.
 
 An eval car drives alongside the training car in the reset-mode world with no exploration: one
 eval step per training step (or per ``train.eval_every`` steps), so evaluation never stalls
@@ -305,7 +305,7 @@ class Trainer:
         return c, jax.tree.unflatten(traced["tree"], _unpack(packed, traced["leaves"]))
 
     def run_lanes(self, c: Carry, num_steps: int, values=None) -> tuple[Carry, StepLog]:
-        """``run_chunk`` vmapped over lanes (seeds, or packed (run, seed) pairs): ``c`` has a
+        """``run_chunk`` for every lane (seeds, or packed (run, seed) pairs): ``c`` has a
         leading lane axis, ``values`` is None or the packed lanes' decisions ({name: i32[L]}).
         Lanes run in step (they start together), so lane 0's step tells every lane's: the eval
         car's turn is then unbatched and a real branch, not both branches and a select."""

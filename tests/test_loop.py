@@ -220,3 +220,18 @@ def test_learning_before_the_store_samples_the_replay_the_step_found():
     assert bool(updated)
     for a, b in zip(jax.tree.leaves(new.train), jax.tree.leaves(want)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_lanes_scan_the_vmapped_step_with_the_numbers_of_vmapped_chunks():
+    """``run_lanes`` (a scan of the vmapped step, for quicker tracing) computes what vmapping
+    ``run_chunk`` (each seed's own scan) does: the same carries and logs over 24 steps of 2 seeds,
+    updates from step 10 included."""
+    tr = Trainer(_cars_cfg(1), 2)
+    carry = jax.jit(jax.vmap(tr.init))(seed_keys([0, 1]))
+    got = jax.jit(lambda c: tr.run_lanes(c, 24))(carry)
+    want = jax.jit(jax.vmap(lambda c: tr.run_chunk(c, 24, start=c.step)))(carry)
+    assert bool(got[1].updated[0, -1])
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64),
+                                   rtol=1e-6, atol=1e-6)

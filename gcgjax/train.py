@@ -157,12 +157,14 @@ _PROBE = ".write-test"
 """The start of ``prepare_out``'s probe files' names (written and deleted at once)."""
 
 
-def prepare_out(opts, when: float | None = None) -> Path:
+def prepare_out(opts, when: float | None = None, lead: bool = True) -> Path:
     """Create/check the run folder (after every other check, before any compute). UsageError.
-    ``when``: the time that names the default folder when no --out is given (default now)."""
+    ``when``: the time that names the default folder when no --out is given (default now);
+    ``lead``: whether this process says which folder that is (one line for a whole run)."""
     if opts.out is None:
         out = default_out(opts.variant, when)
-        print(f"gcgjax: no --out given: writing to {out}", flush=True)
+        if lead:
+            print(f"gcgjax: no --out given: writing to {out}", flush=True)
     else:
         out = Path(opts.out)
     if out.exists() and not out.is_dir():
@@ -206,9 +208,13 @@ def prepare_run(opts, cfg) -> Path:
     find the faster one's run in it."""
     problem = out = None
     when = _agreed_now(opts) if opts.out is None else None  # a collective: before any check
+    lead = True
+    if opts.distributed:
+        import jax
+        lead = jax.process_index() == 0
     try:
         check_device_memory(opts, cfg)
-        out = prepare_out(opts, when)
+        out = prepare_out(opts, when, lead)
     except UsageError as e:
         problem = e
     if opts.distributed:

@@ -235,9 +235,10 @@ def test_a_check_failing_on_one_process_stops_every_process(tmp_path, monkeypatc
         train.prepare_run(opts, None)
 
 
-def test_processes_without_out_name_one_default_folder(tmp_path, monkeypatch):
+def test_processes_without_out_name_one_default_folder(tmp_path, monkeypatch, capsys):
     """--distributed without --out: every process names the run folder from the same clock
-    reading (the latest process's), not each from its own, which could straddle a second."""
+    reading (the latest process's), not each from its own, which could straddle a second; only
+    process 0 says so."""
     from gcgjax import driver, train
     from gcgjax.run_options import RunOptions
     monkeypatch.chdir(tmp_path)
@@ -247,6 +248,13 @@ def test_processes_without_out_name_one_default_folder(tmp_path, monkeypatch):
                         lambda v: (max(v, later) if v > 1 else v,))
     out = train.prepare_run(RunOptions(variant="dql", distributed=True), None)
     assert out == train.default_out("dql", later) and out.is_dir()
+    said = lambda: [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("gcgjax")]
+    assert said() == [f"gcgjax: no --out given: writing to {out}"]
+    # Another process of the run (not process 0) names the same folder without a word.
+    import jax
+    monkeypatch.setattr(jax, "process_index", lambda: 1)
+    assert train.prepare_run(RunOptions(variant="dql", distributed=True), None) == out
+    assert said() == []
 
 
 def _snapshot(folder):

@@ -12,11 +12,12 @@ fraction of the peak of the pinned precision (H100/H200 SXM dense, same compute:
 494, bf16 989 TFLOP/s; n/a elsewhere unless --peak-tflops). A benchmark, not a test.
 
 Why two FLOP counts: XLA's cost analysis of the compiled GPU program undercounts vmapped seeds
-where it fuses a batched product into a Triton GEMM (jax 0.11.2, the plan: 5.34 GFLOP at 1 seed
-and 15.16 at 3, but 5.93 at 8 and 16.21 at 32, on an H100 and an H200, where XLA's CPU count is
-5.67 a seed at 1 and 8), and it cannot see into a Pallas kernel (``--planner-kernel``; "auto"
-resolves for the seeds as in training, rows marked "k"). The traced count sees both. Each
-program compiles with the training loop's options for its seeds (``compile_options.jit``).
+where it fuses a batched product into a Triton GEMM (jax 0.11.2, the plan with the array ops:
+5.34 GFLOP at 1 seed and 5.93 at 8 on an H100 and an H200, 15.16 at 3 and 16.21 at 32 on the
+H200, where XLA's CPU count is 5.67 a seed at 1 and 8), and it cannot see into a Pallas kernel
+(``--planner-kernel``; "auto" resolves for the seeds as in training, rows marked "k"). The traced
+count sees both. Each program compiles with the training loop's options for its seeds
+(``compile_options.jit``).
 """
 from __future__ import annotations
 

@@ -77,11 +77,11 @@ def gemm_flops(jaxpr) -> float:
     return total
 
 
-def _cost(stage) -> dict:
-    """XLA's cost analysis of a lowered or compiled stage as a dict ({} where there is none, as
-    for a deviceless GPU compile)."""
+def _cost(compiled) -> dict:
+    """XLA's cost analysis of a compiled program as a dict ({} where there is none, as for a
+    deviceless GPU compile)."""
     try:
-        ca = stage.cost_analysis()
+        ca = compiled.cost_analysis()
     except Exception:  # noqa: BLE001 - cost analysis is best effort
         return {}
     if isinstance(ca, (list, tuple)):

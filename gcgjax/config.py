@@ -100,8 +100,9 @@ class ModelConfig:
     observation at K=4096, H=16 (the table's build dominates: more for more cars per plan) and
     no [H, B, K, 128] or [H, B, K, 4u] intermediate (looked up step by step, so each step's
     lookup fuses into its gate arithmetic). The fused kernel computes its own inputs under
-    "auto"; under "table" it too looks them up (f32 planning only: a third of its products, not
-    yet timed on a GPU). Other action branches (action_dim > 1, too many kinks) use "direct".
+    "auto"; under "table" it too looks them up (f32 planning only: a third of its products, but
+    slower with the table built each step; H100, 7dc2b76: 34.59 against 24.54 ms a step at 64
+    seeds). Other action branches (action_dim > 1, too many kinks) use "direct".
     With bf16 planning only U h's operands are rounded to bf16 (f32 accumulation); W x, the
     initial state, hidden states and heads stay f32 (CPU: 99.2% same best sequence on 256 frames, 98.7% on 1024,
     rank correlation >= 0.99994; TF32, the GPU's f32 default, 99.0% on the same 1024; bf16

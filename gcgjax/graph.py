@@ -525,8 +525,9 @@ class Graph:
             return combine(self.cfg, f32(y), f32(v))  # D5's cumulative sum in f32
         table = None
         # "table" only, not "auto": on an H100 (7dc2b76) the kernel's lookups, with the two
-        # table builds a step, were 41% slower than its own branch and W products at 64 seeds
-        # and 12% at 3 (experiments/results/perf_h100_7dc2b76).
+        # table builds a step, were 41% slower than its own branch and W products at 64 seeds,
+        # and at 3 seeds 12% slower than the array ops' table path
+        # (experiments/results/perf_h100_7dc2b76).
         n = math.prod(actions.shape[:3])
         if not bf16 and m.planner_inputs == "table" and self.uses_table(n):
             q = params["params"]  # the kernel looks W x up as the array ops' table path does

@@ -188,7 +188,7 @@ def prepare_out(opts, when: float | None = None, lead: bool = True) -> Path:
     return out
 
 
-def _agreed_now(opts) -> float:
+def _agreed_now(opts) -> int:
     """Now, in epoch seconds; in a multi-process run the latest process's, so that every
     process names the same default run folder (each reading its own clock could straddle a
     second, and each would checkpoint to a folder of its own)."""

@@ -11,6 +11,13 @@ XLA's count of the compiled program beside it; bytes accessed per call; achieved
 fraction of the peak of the pinned precision (H100/H200 SXM dense, same compute: fp32 67, TF32
 494, bf16 989 TFLOP/s; n/a elsewhere unless --peak-tflops). A benchmark, not a test.
 
+``--obs`` (default 1) is the observations planned per seed in one call, with one set of params.
+The paper's run plans one a call (the training car; the eval car apart, with its episode's
+params: ``eval_plan="apart"``); ``--obs N`` plans N cars of a seed together, as
+``train.cars=N`` does. The batch can be far slower than its parts: on an H200 (333ee5b, obs 2
+before 2026-12-25), 3 seeds x 2 cars took 2.764 ms a plan in a scan, 3 seeds x 1 car 0.550 ms
+and 2 seeds x 2 cars 0.545 ms.
+
 Why two FLOP counts: XLA's cost analysis of the compiled GPU program undercounts vmapped seeds
 where it fuses a batched product into a Triton GEMM (jax 0.11.2, the plan with the array ops:
 5.34 GFLOP at 1 seed and 5.93 at 8 on an H100 and an H200, 15.16 at 3 and 16.21 at 32 on the
@@ -120,7 +127,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4096, help="K sequences per observation")
     ap.add_argument("--horizon", type=int, default=16)
     ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--obs", type=int, default=2, help="observations planned per seed (cars)")
+    ap.add_argument("--obs", type=int, default=1,
+                    help="observations planned per seed in one call (1: as training's calls)")
     ap.add_argument("--planner", default=None, choices=[None, "random_shooting", "cem"])
     ap.add_argument("--precision", default=None, choices=[None, "default", "high", "highest"])
     ap.add_argument("--conv-impl", default=None, choices=[None, "einsum", "lax"])

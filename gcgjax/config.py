@@ -96,8 +96,9 @@ class ModelConfig:
     a scalar action the branch + W is a continuous piecewise-affine function of a, tabulated once
     per plan (its kinks in [-1, 1], slope and intercept per piece: ``gcgjax.action_table``), then
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside
-    (the table is true f32; "direct" rounds at ``matmul_precision``); ~13x fewer FLOPs for one
-    observation at K=4096, H=16 (the table's build dominates: more for more cars per plan) and
+    (the table is true f32; "direct" rounds at ``matmul_precision``); a plan of one observation
+    at K=4096, H=16 is 2.60 GFLOP of products, not 6.86 (``experiments.bench_graph``'s traced
+    count: the inputs' ~15x fewer, the table's build, U h left as it is), and has
     no [H, B, K, 128] or [H, B, K, 4u] intermediate (looked up step by step, so each step's
     lookup fuses into its gate arithmetic). The fused kernel computes its own inputs under
     "auto"; under "table" it too looks them up (f32 planning only: a third of its products, but

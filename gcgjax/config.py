@@ -98,7 +98,7 @@ class ModelConfig:
     a binary search and one multiply-add per (sequence, step). Same function, rounding aside
     (the table is true f32; "direct" rounds at ``matmul_precision``); a plan of one observation
     at K=4096, H=16 is 2.60 GFLOP of products, not 6.86 (``experiments.bench_graph``'s traced
-    count: the inputs' ~15x fewer, the table's build, U h left as it is), and has
+    count: the LSTM inputs' ~15x fewer, the table's build included; U h's the same), and has
     no [H, B, K, 128] or [H, B, K, 4u] intermediate (looked up step by step, so each step's
     lookup fuses into its gate arithmetic). The fused kernel computes its own inputs under
     "auto"; under "table" it too looks them up (f32 planning only: a third of its products, but

@@ -14,9 +14,9 @@ fraction of the peak of the pinned precision (H100/H200 SXM dense, same compute:
 ``--obs`` (default 1) is the observations planned per seed in one call, with one set of params.
 The paper's run plans one a call (the training car; the eval car apart, with its episode's
 params: ``eval_plan="apart"``); ``--obs N`` plans N cars of a seed together, as
-``train.cars=N`` does. The batch can be far slower than its parts: on an H200 (333ee5b), 3 seeds x 2
-cars took 2.764 ms a plan in a scan, 3 seeds x 1 car 0.550 ms and 2 seeds x 2 cars 0.545 ms.
-Before 2026-12-25 the default was 2.
+``train.cars=N`` does. The batch can be far slower than its parts: on an H200 (333ee5b),
+3 seeds x 2 cars took 2.764 ms a plan in a scan, 3 seeds x 1 car 0.550 ms and 2 seeds x 2
+cars 0.545 ms. Before 2026-12-25 the default was 2.
 
 Why two FLOP counts: XLA's cost analysis of the compiled GPU program undercounts vmapped seeds
 where it fuses a batched product into a Triton GEMM (jax 0.11.2, the plan with the array ops:

@@ -131,7 +131,7 @@ def main() -> None:
                     help="observations planned per seed in one call (1: as training's calls)")
     ap.add_argument("--planner", default=None, choices=[None, "random_shooting", "cem"])
     ap.add_argument("--precision", default=None, choices=[None, "default", "high", "highest"])
-    ap.add_argument("--conv-impl", default=None, choices=[None, "einsum", "lax"])
+    ap.add_argument("--conv-impl", default=None, choices=[None, "einsum", "lax", "pallas"])
     ap.add_argument("--lstm-inputs", default=None, choices=[None, "precompute", "per_step"])
     ap.add_argument("--planner-inputs", default=None, choices=[None, "direct", "table"])
     ap.add_argument("--planner-dtype", default=None, choices=[None, "float32", "bfloat16"])

@@ -3,6 +3,8 @@
 #   bash experiments/gpu_perf.sh next [MIN]               # this tree at 3 and 64 seeds;
 #                                                         # the CLI run (MIN minutes, default 2.5);
 #                                                         # a checkpoint's cost (bench_save)
+#   bash experiments/gpu_perf.sh conv_kernel              # conv_impl "pallas" (one kernel a conv)
+#                                                         # against the einsum convs, 3 and 64
 #   bash experiments/gpu_perf.sh kernel_lanes ["SEEDS"]   # the planner kernel against the array
 #                                                         # ops at SEEDS (default "8 16 32")
 #   bash experiments/gpu_perf.sh kernel_table ["SEEDS"]   # the planner kernel looking W x up
@@ -213,6 +215,14 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
   cli_run "${2:-2.5}" collision_nobootstrap
   timeout 80 python3 -m experiments.bench_save --seeds 3 --repeats 1 --dir runs 2>&1 \
     | grep -v -i warp | tee "$OUT/bench_save.txt"
+fi
+if [ "$phase" = conv_kernel ]; then  # model.conv_impl="pallas" (gcgjax/conv_kernel.py: each conv
+  # one Pallas kernel gathering its patches from the layer before's rows, its backward in rows
+  # too) against the default einsum convs, one machine. Compiled for an H100 on a CPU (333ee5b's
+  # tree): the step's chain 176 -> 165 kernels at 3 seeds and 153 -> 130 at 64; 1,297 -> 1,364
+  # and 11,574 -> 12,070 MB written a step. A fresh machine compiles each row for 50-90 s.
+  bench head 260 "" -- --seeds 3 64 --repeats 3 --chunk 50
+  bench conv-pallas 260 "" -- --seeds 3 64 --repeats 3 --chunk 50 --conv-impl pallas
 fi
 if [ "$phase" = kernel_table ]; then  # the planner kernel with --planner-inputs table (f32: W x
   # looked up in the action table, a third of the kernel's products; the table built twice a

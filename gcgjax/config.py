@@ -47,11 +47,17 @@ class ModelConfig:
     forget bias added after the squash (the reference code's cell: forget gate in [0.5, 0.88]);
     "none" = the gates read the raw pre-activations (Wu et al. 2016). Read by ``gcgjax.graph``;
     the choice and its measurement: ``docs/design.md``, "MI-LSTM"."""
-    conv_impl: Literal["einsum", "lax"] = "einsum"
+    conv_impl: Literal["einsum", "lax", "pallas"] = "einsum"
     """How convolutions are computed: "einsum" = patch extraction + one GEMM (stays a batched GEMM
     when params are vmapped over seeds); "lax" = ``lax.conv_general_dilated`` (becomes a grouped
-    convolution under a seed vmap: 4.43 against 2.31 ms a step at 3 seeds, H100, 94fa479). Same
-    numbers up to rounding."""
+    convolution under a seed vmap: 4.43 against 2.31 ms a step at 3 seeds, H100, 94fa479);
+    "pallas" = each conv one Pallas kernel (``gcgjax.conv_kernel``: patches gathered from the
+    layer before's rows, the taps' products, bias and ReLU in one program an image; its backward
+    in rows too), where the widths suit Triton (else "einsum"). Compiled for an H100 on a CPU
+    (333ee5b's tree), it shortens the 3-seed step's chain of dependent kernels from 176 to 165
+    and the 64-seed step's from 153 to 130, writing 1,364 MB a step, not 1,297, at 3 seeds and
+    12,070, not 11,574, at 64; not yet timed on a GPU, so not the default. Same numbers up to
+    rounding."""
     lstm_inputs: Literal["precompute", "per_step"] = "precompute"
     """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at
     once (few big GEMMs; materialises f32[H, B, K, 4u]), "per_step" = inside the unrolled loop

@@ -38,7 +38,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gcgjax import action_table, fused, lanes
+from gcgjax import action_table, conv_kernel, fused, lanes
 from gcgjax.config import Config, ModelConfig
 
 _PRECISION = {"default": jax.lax.Precision.DEFAULT, "high": jax.lax.Precision.HIGH,
@@ -100,7 +100,8 @@ def conv_patches_einsum(x: jax.Array, kernel: jax.Array, stride: int,
 
 
 class Conv(nn.Module):
-    """SAME conv + bias, Xavier init, computed per ``impl`` ("einsum" or "lax")."""
+    """SAME conv + bias, Xavier init, computed per ``impl`` ("einsum" or "lax"; "pallas" is the
+    encoder's, ``GCGNet._encode_rows``, which calls this with ``geo``)."""
 
     features: int
     kernel_size: int
@@ -109,13 +110,20 @@ class Conv(nn.Module):
     precision: jax.lax.Precision
 
     @nn.compact
-    def __call__(self, x: jax.Array, scale: float | None = None) -> jax.Array:
+    def __call__(self, x: jax.Array, scale: float | None = None,
+                 geo: conv_kernel.Geometry | None = None) -> jax.Array:
         """x: [B, h, w, C] (f32; bf16 patches with the einsum impl) -> f32[B, oh, ow, O] =
-        conv(x) * scale + bias (scale None: 1)."""
+        conv(x) * scale + bias (scale None: 1). With ``geo``, x is the Pallas kernel's rows
+        [B, rows_in, C'] and the result relu(conv(x) * geo.scale + bias) as rows
+        (``gcgjax.conv_kernel``)."""
         k = self.kernel_size
-        kernel = self.param("kernel", xavier, (k, k, x.shape[-1], self.features))
+        c = x.shape[-1] if geo is None else geo.channels
+        kernel = self.param("kernel", xavier, (k, k, c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        if self.impl == "einsum":
+        if geo is not None:
+            return conv_kernel.conv_rows(x, conv_kernel.taps_weights(kernel, geo) * geo.scale,
+                                         bias, geo)
+        if self.impl != "lax":  # "pallas" where its kernel does not apply: the einsum path
             y = conv_patches_einsum(x, kernel, self.stride, self.precision)
         else:
             y = jax.lax.conv_general_dilated(x, kernel, (self.stride, self.stride), "SAME",
@@ -347,7 +355,12 @@ class GCGNet(nn.Module):
     def encode(self, obs: jax.Array) -> jax.Array:
         """obs: uint8[B, h, w, F] -> z f32[B, 2u] (the LSTM's initial (c, h))."""
         convs, first = self.convs, self.convs[0]
-        if (obs.dtype == jnp.uint8 and first.impl == "einsum"
+        m = self.cfg.model
+        if (m.conv_impl == "pallas" and obs.dtype == jnp.uint8
+                and conv_kernel.supported(obs.shape[-1], m.conv_channels, m.conv_kernels,
+                                          m.conv_strides)):
+            return self.obs_fc(self._encode_rows(obs))
+        if (obs.dtype == jnp.uint8 and first.impl != "lax"
                 and first.kernel_size % first.stride == 0):
             # The first conv's patches in bf16, 2 bytes each, not 4: obs - 127.5 is a
             # half-integer below 128 in size, exact in bf16 (and 0 pads as before), and the
@@ -360,6 +373,23 @@ class GCGNet(nn.Module):
         for conv in convs:
             x = nn.relu(conv(x))
         return self.obs_fc(x.reshape(x.shape[0], -1))
+
+    def _encode_rows(self, obs: jax.Array) -> jax.Array:
+        """The convs as Pallas kernels (``gcgjax.conv_kernel``), each reading the one before's
+        rows: uint8[B, h, w, F] -> f32[B, oh * ow * O] in the einsum path's order."""
+        first, prec = self.convs[0], precision_of(self.cfg.model)
+        b, h, w, f = obs.shape
+        k, s = first.kernel_size, first.stride
+        # obs - 127.5 is a half-integer below 128: exact in bf16 (half the bytes the backward's
+        # gathers read) and in TF32; the 1/255 scales the products' sum.
+        rows = conv_kernel.image_rows(obs.astype(jnp.bfloat16) - jnp.bfloat16(127.5), k, s)
+        geo = conv_kernel.geometry(h, w, f, k, s, k % s == 0 and s > 1, 1 / 255.0, prec)
+        y = first(rows, geo=geo)
+        for conv in self.convs[1:]:
+            geo = conv_kernel.geometry(geo.oh, geo.ow, y.shape[-1], conv.kernel_size,
+                                       conv.stride, False, 1.0, prec)
+            y = conv(y, geo=geo)
+        return y[:, :geo.oh * geo.ow].reshape(b, -1)
 
     def predict(self, z: jax.Array, actions: jax.Array) -> jax.Array:
         """z: f32[B, 2u]; actions: f32[B, K, H, A] -> out f32[B, K, H]."""

@@ -270,3 +270,36 @@ def test_custom_lstm_backward_equals_autodiff(squash):
     np.testing.assert_allclose(v1, v2, rtol=1e-6)
     for a, r in zip(g1, g2):
         np.testing.assert_allclose(a, r, rtol=1e-4, atol=1e-5)
+
+
+def test_pallas_conv_encoder_equals_einsum_values_and_gradients():
+    """conv_impl="pallas" (each conv one Pallas kernel gathering its patches from the layer
+    before's rows; interpret mode on CPU) gives the einsum path's encoding and gradients, at the
+    paper's conv sizes (the kernel wants widths >= 16): SAME padding, the first conv's s x s
+    blocks, the rows' zero padding and the backward's gathers all in play."""
+    m = ModelConfig(obs_fc=(16,), lstm_units=8, action_fc=(8, 8), head_fc=(8,),
+                    matmul_precision="highest", conv_impl="einsum")
+    g_e = Graph(Config(model=m, horizon=4))
+    g_p = Graph(Config(model=ModelConfig(**{**m.__dict__, "conv_impl": "pallas"}), horizon=4))
+    params = g_e.init(jax.random.key(5))
+    obs = jax.random.randint(jax.random.key(6), (3, 36, 64, 4), 0, 256).astype(jnp.uint8)
+    z_e, z_p = jax.jit(g_e.encode)(params, obs), jax.jit(g_p.encode)(params, obs)
+    np.testing.assert_allclose(z_p, z_e, rtol=1e-5, atol=1e-6)
+
+    def grads(g):
+        return jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(20.0 * g.encode(p, obs)))))(params)
+    d_e, d_p = grads(g_e), grads(g_p)
+    for k in ("convs_0", "convs_1", "convs_2", "obs_fc"):
+        for a, b in zip(jax.tree.leaves(d_p["params"][k]), jax.tree.leaves(d_e["params"][k])):
+            assert float(jnp.abs(b).max()) > 0.0
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * float(jnp.abs(b).max()))
+
+
+def test_pallas_conv_impl_falls_back_to_einsum_where_widths_do_not_suit_triton():
+    """The tiny model's 4- and 8-channel convs are below Triton's 16: "pallas" computes them as
+    the einsum path does, to the bit."""
+    obs, act = inputs()
+    g_p = Graph(tiny().replace(model=ModelConfig(**{**TINY.__dict__, "conv_impl": "pallas"})))
+    p = params_for(0)
+    np.testing.assert_array_equal(jax.jit(g_p.apply)(p, obs, act),
+                                  jax.jit(Graph(tiny()).apply)(p, obs, act))

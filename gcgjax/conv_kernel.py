@@ -1,0 +1,207 @@
+"""The encoder's convolutions as one Pallas kernel a layer (Triton backend): each program gathers
+its image's patches as row loads, multiplies them by the taps' weights, adds the bias and applies
+the ReLU, with no patch stack or layout kernel between the layers' products.
+
+A layer reads its input as rows f32[B, R, C] (the input grid's positions row-major, then zero
+rows up to R, a power of two) and writes its output the same way, f32[B, P, O] (the oh x ow
+positions, then zero rows), so the next layer gathers from it as it is. The padding of SAME
+convolutions reads the last row, which is zero. The backward stays in rows too (gathers and
+products in XLA), so gradients are those of ``conv_impl="einsum"`` up to rounding. On CPU the
+kernel runs in Pallas' interpret mode.
+
+    geo = geometry(h, w, c, k, s, blocked, scale, precision)
+    y_rows = conv_rows(x_rows, taps_weights(kernel, geo) * scale, bias, geo)  # relu(conv + b)
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gcgjax import fused
+
+WARPS = 4  # warps per program (one image)
+
+
+def rows_for(n: int) -> int:
+    """Rows that hold ``n`` positions and at least one zero row after them (a power of two >= 16,
+    as Triton's loads and products want)."""
+    return max(16, 1 << n.bit_length())
+
+
+@dataclasses.dataclass(frozen=True)
+class Geometry:
+    """One layer's static shapes: its input grid (gh x gw rows, ``rows_in`` with the zero rows)
+    read with taps (ti, tj) in ``taps`` at stride ``stride`` from offset (-p0, -q0); output oh x
+    ow in ``rows_out`` rows; ``channels``: the input's channels as the conv's kernel sees them
+    (C of [k, k, C, O]); ``scale`` multiplies the products' sum."""
+
+    gh: int
+    gw: int
+    rows_in: int
+    taps: tuple[tuple[int, int], ...]
+    stride: int
+    p0: int
+    q0: int
+    oh: int
+    ow: int
+    rows_out: int
+    channels: int
+    scale: float
+    precision: jax.lax.Precision
+
+    def index(self) -> np.ndarray:
+        """int32[rows_out, taps]: the input row each (output row, tap) reads (the zero row for
+        padding and for the output's zero rows)."""
+        zero = self.rows_in - 1
+        idx = np.full((self.rows_out, len(self.taps)), zero, np.int32)
+        for y in range(self.oh):
+            for x in range(self.ow):
+                for t, (ti, tj) in enumerate(self.taps):
+                    r, c = y * self.stride + ti - self.p0, x * self.stride + tj - self.q0
+                    if 0 <= r < self.gh and 0 <= c < self.gw:
+                        idx[y * self.ow + x, t] = r * self.gw + c
+        return idx
+
+    def inverse(self) -> np.ndarray:
+        """int32[rows_in, M]: for each input row of the grid, the flat (output row, tap) indices
+        (p * taps + t) that read it, padded with p * taps = rows_out * taps (a zero after the
+        products); the zero row and the padding read by no one."""
+        idx = self.index()
+        t = idx.shape[1]
+        valid = self.oh * self.ow
+        users = [[] for _ in range(self.rows_in)]
+        for p in range(valid):
+            for j in range(t):
+                r = idx[p, j]
+                if r < self.gh * self.gw:
+                    users[r].append(p * t + j)
+        m = max(1, max(len(u) for u in users))
+        inv = np.full((self.rows_in, m), self.rows_out * t, np.int32)
+        for r, u in enumerate(users):
+            inv[r, :len(u)] = u
+        return inv
+
+
+def _kernel(idx_ref, x_ref, w_ref, b_ref, o_ref, *, taps, valid, tf32):
+    prec = None if tf32 else jax.lax.Precision.HIGHEST
+    acc = jnp.zeros(o_ref.shape, jnp.float32)
+    for t in range(taps):  # each tap: its rows of the input, gathered, times its weights
+        x = x_ref[idx_ref[:, t], :].astype(jnp.float32)
+        acc += jnp.dot(x, w_ref[t], preferred_element_type=jnp.float32, precision=prec)
+    rows = jax.lax.broadcasted_iota(jnp.int32, o_ref.shape, 0)
+    o_ref[...] = jnp.where(rows < valid, jnp.maximum(acc + b_ref[...][None, :], 0.0), 0.0)
+
+
+def _forward(x_rows, w_taps, bias, geo: Geometry):
+    from jax.experimental import pallas as pl
+    b, r, c = x_rows.shape
+    t, _, o = w_taps.shape
+    interpret = not fused.on_gpu()
+    extra = {}
+    if not interpret:
+        from jax.experimental.pallas import triton as pltriton
+        extra["compiler_params"] = pltriton.CompilerParams(num_warps=WARPS, num_stages=1)
+    kernel = functools.partial(_kernel, taps=t, valid=geo.oh * geo.ow,
+                               tf32=geo.precision != jax.lax.Precision.HIGHEST)
+    whole = lambda shape: pl.BlockSpec(shape, lambda i, nd=len(shape): (0,) * nd)
+    return pl.pallas_call(
+        kernel, grid=(b,),
+        in_specs=[whole((geo.rows_out, t)), pl.BlockSpec((None, r, c), lambda i: (i, 0, 0)),
+                  whole((t, c, o)), whole((o,))],
+        out_specs=pl.BlockSpec((None, geo.rows_out, o), lambda i: (i, 0, 0)),
+        out_shape=jax.ShapeDtypeStruct((b, geo.rows_out, o), jnp.float32),
+        interpret=interpret, **extra)(jnp.asarray(geo.index()), x_rows, w_taps, bias)
+
+
+def taps_weights(kernel, geo: Geometry):
+    """kernel f32[k, k, C, O] -> f32[taps, C', O] in ``geo.taps``' order (C' = s*s*C where the
+    input is cut into s x s blocks)."""
+    k, _, c, o = kernel.shape
+    q = int(round(len(geo.taps) ** 0.5))
+    if q == k:
+        return kernel.reshape(k * k, c, o)
+    s = k // q
+    return kernel.reshape(q, s, q, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(q * q, s * s * c, o)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def conv_rows(x_rows, w_taps, bias, geo: Geometry):
+    """relu(sum over taps of gathered rows @ w_taps[t] + bias) as rows. x_rows: [B, rows_in, C]
+    (f32, or bf16 values exact in it); w_taps f32[taps, C, O] (``taps_weights``); bias f32[O] ->
+    f32[B, rows_out, O] (zero rows after oh x ow)."""
+    return _forward(x_rows, w_taps, bias, geo)
+
+
+def _fwd(x_rows, w_taps, bias, geo):
+    y = conv_rows(x_rows, w_taps, bias, geo)
+    return y, (x_rows, w_taps, y)
+
+
+def _bwd(geo, res, dy):
+    # In rows too, so no slice or layout kernel sits between the layers' products: the weights'
+    # gradient from the input's rows gathered per tap (they are known from the forward on), the
+    # input's from the taps' products gathered back to the rows that fed them.
+    x_rows, w_taps, y = res
+    prec = geo.precision
+    g = jnp.where(y > 0, dy, 0.0)  # the ReLU's gradient; the zero rows are never > 0
+    idx = geo.index()
+    xg = x_rows[:, idx]  # [B, rows_out, taps, C]
+    dw = jnp.einsum("bptc,bpo->tco", xg, g, precision=prec, preferred_element_type=jnp.float32)
+    gt = jnp.einsum("bpo,tco->bptc", g, w_taps, precision=prec)
+    b, p, t, c = gt.shape
+    flat = jnp.concatenate([gt.reshape(b, p * t, c), jnp.zeros((b, 1, c), gt.dtype)], axis=1)
+    dx = flat[:, geo.inverse()].sum(axis=2).astype(x_rows.dtype)
+    return dx, dw, g.sum((0, 1))
+
+
+conv_rows.defvjp(_fwd, _bwd)
+
+
+def image_rows(x, k: int, s: int):
+    """An image batch [B, h, w, C] (any float dtype) as the first layer's rows [B, rows, C']:
+    padded as SAME and cut into s x s blocks (C' = s*s*C) when s divides k, else as it is."""
+    from gcgjax.graph import same_padding
+    b, h, w, c = x.shape
+    if k % s == 0 and s > 1:
+        oh, ph0, _ = same_padding(h, k, s)
+        ow, pw0, _ = same_padding(w, k, s)
+        q = k // s
+        hb, wb = oh - 1 + q, ow - 1 + q
+        x = jnp.pad(x, ((0, 0), (ph0, hb * s - h - ph0), (pw0, wb * s - w - pw0), (0, 0)))
+        x = x.reshape(b, hb, s, wb, s, c).transpose(0, 1, 3, 2, 4, 5)
+        h, w, c = hb, wb, s * s * c
+    x = x.reshape(b, h * w, c)
+    return jnp.pad(x, ((0, 0), (0, rows_for(h * w) - h * w), (0, 0)))
+
+
+def geometry(h: int, w: int, c: int, k: int, s: int, blocked: bool, scale: float,
+             precision) -> Geometry:
+    """The Geometry of a SAME conv (k, s) on an [h, w, c] image, read as s x s blocks
+    (``blocked``, from ``image_rows``) or as it is (from a previous layer's rows)."""
+    from gcgjax.graph import same_padding
+    oh, ph0, _ = same_padding(h, k, s)
+    ow, pw0, _ = same_padding(w, k, s)
+    if blocked:
+        q = k // s
+        gh, gw = oh - 1 + q, ow - 1 + q
+        taps = tuple((i, j) for i in range(q) for j in range(q))
+        stride, p0, q0 = 1, 0, 0
+    else:
+        gh, gw = h, w
+        taps = tuple((i, j) for i in range(k) for j in range(k))
+        stride, p0, q0 = s, ph0, pw0
+    return Geometry(gh, gw, rows_for(gh * gw), taps, stride, p0, q0, oh, ow,
+                    rows_for(oh * ow), c, scale, precision)
+
+
+def supported(channels_in: int, channels: tuple[int, ...], kernels, strides) -> bool:
+    """Triton's products want power-of-two widths >= 16: the first layer's s*s*C (blocked) and
+    every layer's input and output channels."""
+    pow2 = lambda n: n >= 16 and n & (n - 1) == 0
+    k0, s0 = kernels[0], strides[0]
+    first = s0 * s0 * channels_in if (k0 % s0 == 0 and s0 > 1) else channels_in
+    return pow2(first) and all(pow2(c) for c in channels)

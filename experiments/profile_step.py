@@ -448,7 +448,8 @@ def static_report(cfg, a) -> str:
            f"{a.seeds}, planner_kernel {tr.cfg.model.planner_kernel}, planner_inputs "
            f"{cfg.model.planner_inputs}, planner_dtype "
            f"{cfg.model.planner_dtype}, eval_plan {cfg.train.eval_plan}, learn_replay "
-           f"{cfg.train.learn_replay}, dot_merger {cfg.train.dot_merger}\n")
+           f"{cfg.train.learn_replay}, dot_merger {cfg.train.dot_merger}, conv_impl "
+           f"{cfg.model.conv_impl}\n")
     if a.learn_only:
         out += f"kernels of one step's updates, compiled alone: {show(static_counts(text))}"
         body = _computations(text)[1]

@@ -68,8 +68,8 @@ class Geometry:
 
     def inverse(self) -> np.ndarray:
         """int32[rows_in, M]: for each input row of the grid, the flat (output row, tap) indices
-        (p * taps + t) that read it, padded with p * taps = rows_out * taps (a zero after the
-        products); the zero row and the padding read by no one."""
+        (p * taps + t) that read it, padded with rows_out * taps (the index of a zero appended
+        after the taps' products); the zero rows are read by no one."""
         idx = self.index()
         t = idx.shape[1]
         valid = self.oh * self.ow

@@ -164,16 +164,11 @@ conv_rows.defvjp(_fwd, _bwd)
 def image_rows(x, k: int, s: int):
     """An image batch [B, h, w, C] (any float dtype) as the first layer's rows [B, rows, C']:
     padded as SAME and cut into s x s blocks (C' = s*s*C) when s divides k, else as it is."""
-    from gcgjax.graph import same_padding
+    from gcgjax.graph import space_to_depth
     b, h, w, c = x.shape
     if k % s == 0 and s > 1:
-        oh, ph0, _ = same_padding(h, k, s)
-        ow, pw0, _ = same_padding(w, k, s)
-        q = k // s
-        hb, wb = oh - 1 + q, ow - 1 + q
-        x = jnp.pad(x, ((0, 0), (ph0, hb * s - h - ph0), (pw0, wb * s - w - pw0), (0, 0)))
-        x = x.reshape(b, hb, s, wb, s, c).transpose(0, 1, 3, 2, 4, 5)
-        h, w, c = hb, wb, s * s * c
+        x = space_to_depth(x, k, s)
+        h, w, c = x.shape[1], x.shape[2], s * s * c
     x = x.reshape(b, h * w, c)
     return jnp.pad(x, ((0, 0), (0, rows_for(h * w) - h * w), (0, 0)))
 

@@ -67,6 +67,17 @@ def same_padding(n: int, k: int, s: int) -> tuple[int, int, int]:
     return out, total // 2, total - total // 2
 
 
+def space_to_depth(x: jax.Array, k: int, s: int) -> jax.Array:
+    """x [B, h, w, C] padded as a SAME conv (k, stride s, s dividing k) needs and cut into s x s
+    blocks -> [B, hb, wb, s, s, C], hb = oh - 1 + k/s blocks (wb alike)."""
+    b, h, w, c = x.shape
+    oh, ph0, _ = same_padding(h, k, s)
+    ow, pw0, _ = same_padding(w, k, s)
+    hb, wb = oh - 1 + k // s, ow - 1 + k // s
+    x = jnp.pad(x, ((0, 0), (ph0, hb * s - h - ph0), (pw0, wb * s - w - pw0), (0, 0)))
+    return x.reshape(b, hb, s, wb, s, c).transpose(0, 1, 3, 2, 4, 5)
+
+
 def conv_patches_einsum(x: jax.Array, kernel: jax.Array, stride: int,
                         precision: jax.lax.Precision) -> jax.Array:
     """SAME convolution as patch extraction + one GEMM.
@@ -82,9 +93,7 @@ def conv_patches_einsum(x: jax.Array, kernel: jax.Array, stride: int,
     ow, pw0, pw1 = same_padding(w, k, stride)
     if k % stride == 0:
         q = k // stride
-        hb, wb = oh - 1 + q, ow - 1 + q  # blocks needed per dim
-        x = jnp.pad(x, ((0, 0), (ph0, hb * stride - h - ph0), (pw0, wb * stride - w - pw0), (0, 0)))
-        x = x.reshape(b, hb, stride, wb, stride, c).transpose(0, 1, 3, 2, 4, 5)  # b,hb,wb,s,s,c
+        x = space_to_depth(x, k, stride)  # b, hb, wb, s, s, c
         cols = [x[:, i:i + oh, j:j + ow] for i in range(q) for j in range(q)]
         p = jnp.stack(cols, axis=3).reshape(b, oh, ow, q, q, stride, stride, c)
         kr = kernel.reshape(q, stride, q, stride, c, o).transpose(0, 2, 1, 3, 4, 5)

@@ -67,9 +67,9 @@ class Geometry:
         return idx
 
     def inverse(self) -> np.ndarray:
-        """int32[rows_in, M]: for each input row of the grid, the flat (output row, tap) indices
-        (p * taps + t) that read it, padded with rows_out * taps (the index of a zero appended
-        after the taps' products); the zero rows are read by no one."""
+        """int32[rows_in, M]: for each input row of the grid, the flat (output position, tap)
+        indices (p * taps + t, p < oh * ow) that read it, padded with oh * ow * taps (the index
+        of a zero appended after the taps' products); the zero rows are read by no one."""
         idx = self.index()
         t = idx.shape[1]
         valid = self.oh * self.ow
@@ -80,7 +80,7 @@ class Geometry:
                 if r < self.gh * self.gw:
                     users[r].append(p * t + j)
         m = max(1, max(len(u) for u in users))
-        inv = np.full((self.rows_in, m), self.rows_out * t, np.int32)
+        inv = np.full((self.rows_in, m), valid * t, np.int32)
         for r, u in enumerate(users):
             inv[r, :len(u)] = u
         return inv
@@ -144,12 +144,13 @@ def _fwd(x_rows, w_taps, bias, geo):
 def _bwd(geo, res, dy):
     # In rows too, so no slice or layout kernel sits between the layers' products: the weights'
     # gradient from the input's rows gathered per tap (they are known from the forward on), the
-    # input's from the taps' products gathered back to the rows that fed them.
+    # input's from the taps' products gathered back to the rows that fed them. Only the oh * ow
+    # real positions: the zero rows' gradient is zero, and XLA needs no power-of-two rows.
     x_rows, w_taps, y = res
     prec = geo.precision
-    g = jnp.where(y > 0, dy, 0.0)  # the ReLU's gradient; the zero rows are never > 0
-    idx = geo.index()
-    xg = x_rows[:, idx]  # [B, rows_out, taps, C]
+    valid = geo.oh * geo.ow
+    g = jnp.where(y > 0, dy, 0.0)[:, :valid]  # the ReLU's gradient
+    xg = x_rows[:, geo.index()[:valid]]  # [B, oh * ow, taps, C]
     dw = jnp.einsum("bptc,bpo->tco", xg, g, precision=prec, preferred_element_type=jnp.float32)
     gt = jnp.einsum("bpo,tco->bptc", g, w_taps, precision=prec)
     b, p, t, c = gt.shape

@@ -54,9 +54,9 @@ class ModelConfig:
     "pallas" = each conv one Pallas kernel (``gcgjax.conv_kernel``: patches gathered from the
     layer before's rows, the taps' products, bias and ReLU in one program an image; its backward
     in rows too), where the widths suit Triton (else "einsum"). Compiled for an H100 on a CPU
-    (333ee5b's tree), it shortens the 3-seed step's chain of dependent kernels from 176 to 165
-    and the 64-seed step's from 153 to 130, writing 1,364 MB a step, not 1,297, at 3 seeds and
-    12,070, not 11,574, at 64; not yet timed on a GPU, so not the default. Same numbers up to
+    (1031e2f), it shortens the 3-seed step's chain of dependent kernels from 176 to 165 and the
+    64-seed step's from 153 to 130, writing 1,238 MB a step, not 1,297, at 3 seeds and 9,670,
+    not 11,574, at 64; not yet timed on a GPU, so not the default. Same numbers up to
     rounding."""
     lstm_inputs: Literal["precompute", "per_step"] = "precompute"
     """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at

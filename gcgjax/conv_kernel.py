@@ -4,7 +4,8 @@ the ReLU, with no patch stack or layout kernel between the layers' products.
 
 A layer reads its input as rows f32[B, R, C] (the input grid's positions row-major, then zero
 rows up to R, a power of two) and writes its output the same way, f32[B, P, O] (the oh x ow
-positions, then zero rows), so the next layer gathers from it as it is. The padding of SAME
+positions, then zero rows), so the next layer gathers from it as it is; the last layer writes
+its oh x ow rows only (``exact``), so the FC layer after it reads them with no slice between. The padding of SAME
 convolutions reads the last row, which is zero. The backward stays in rows too (gathers and
 products in XLA), so gradients are those of ``conv_impl="einsum"`` up to rounding. On CPU the
 kernel runs in Pallas' interpret mode.
@@ -36,8 +37,9 @@ def rows_for(n: int) -> int:
 class Geometry:
     """One layer's static shapes: its input grid (gh x gw rows, ``rows_in`` with the zero rows)
     read with taps (ti, tj) in ``taps`` at stride ``stride`` from offset (-p0, -q0); output oh x
-    ow in ``rows_out`` rows; ``channels``: the input's channels as the conv's kernel sees them
-    (C of [k, k, C, O]); ``scale`` multiplies the products' sum."""
+    ow in ``rows_out`` rows (a power of two: a program's block), of which the output array holds
+    all, or the oh x ow only where ``exact``; ``channels``: the input's channels as the conv's
+    kernel sees them (C of [k, k, C, O]); ``scale`` multiplies the products' sum."""
 
     gh: int
     gw: int
@@ -52,6 +54,12 @@ class Geometry:
     channels: int
     scale: float
     precision: jax.lax.Precision
+    exact: bool = False
+
+    @property
+    def rows_stored(self) -> int:
+        """The output array's rows: oh * ow where ``exact``, else rows_out."""
+        return self.oh * self.ow if self.exact else self.rows_out
 
     def index(self) -> np.ndarray:
         """int32[rows_out, taps]: the input row each (output row, tap) reads (the zero row for
@@ -86,14 +94,19 @@ class Geometry:
         return inv
 
 
-def _kernel(idx_ref, x_ref, w_ref, b_ref, o_ref, *, taps, valid, tf32):
+def _kernel(idx_ref, x_ref, w_ref, b_ref, o_ref, *, taps, valid, tf32, exact):
+    from jax.experimental.pallas import triton as pltriton
     prec = None if tf32 else jax.lax.Precision.HIGHEST
     acc = jnp.zeros(o_ref.shape, jnp.float32)
     for t in range(taps):  # each tap: its rows of the input, gathered, times its weights
         x = x_ref[idx_ref[:, t], :].astype(jnp.float32)
         acc += jnp.dot(x, w_ref[t], preferred_element_type=jnp.float32, precision=prec)
     rows = jax.lax.broadcasted_iota(jnp.int32, o_ref.shape, 0)
-    o_ref[...] = jnp.where(rows < valid, jnp.maximum(acc + b_ref[...][None, :], 0.0), 0.0)
+    y = jnp.maximum(acc + b_ref[...][None, :], 0.0)
+    if exact:  # the block overhangs the array's oh * ow rows: store those only
+        pltriton.store(o_ref, y, mask=rows < valid)
+    else:
+        o_ref[...] = jnp.where(rows < valid, y, 0.0)
 
 
 def _forward(x_rows, w_taps, bias, geo: Geometry):
@@ -106,14 +119,14 @@ def _forward(x_rows, w_taps, bias, geo: Geometry):
         from jax.experimental.pallas import triton as pltriton
         extra["compiler_params"] = pltriton.CompilerParams(num_warps=WARPS, num_stages=1)
     kernel = functools.partial(_kernel, taps=t, valid=geo.oh * geo.ow,
-                               tf32=geo.precision != jax.lax.Precision.HIGHEST)
+                               tf32=geo.precision != jax.lax.Precision.HIGHEST, exact=geo.exact)
     whole = lambda shape: pl.BlockSpec(shape, lambda i, nd=len(shape): (0,) * nd)
     return pl.pallas_call(
         kernel, grid=(b,),
         in_specs=[whole((geo.rows_out, t)), pl.BlockSpec((None, r, c), lambda i: (i, 0, 0)),
                   whole((t, c, o)), whole((o,))],
         out_specs=pl.BlockSpec((None, geo.rows_out, o), lambda i: (i, 0, 0)),
-        out_shape=jax.ShapeDtypeStruct((b, geo.rows_out, o), jnp.float32),
+        out_shape=jax.ShapeDtypeStruct((b, geo.rows_stored, o), jnp.float32),
         interpret=interpret, **extra)(jnp.asarray(geo.index()), x_rows, w_taps, bias)
 
 
@@ -132,7 +145,7 @@ def taps_weights(kernel, geo: Geometry):
 def conv_rows(x_rows, w_taps, bias, geo: Geometry):
     """relu(sum over taps of gathered rows @ w_taps[t] + bias) as rows. x_rows: [B, rows_in, C]
     (f32, or bf16 values exact in it); w_taps f32[taps, C, O] (``taps_weights``); bias f32[O] ->
-    f32[B, rows_out, O] (zero rows after oh x ow)."""
+    f32[B, rows_out, O] (zero rows after oh x ow), or f32[B, oh * ow, O] where ``geo.exact``."""
     return _forward(x_rows, w_taps, bias, geo)
 
 
@@ -175,9 +188,10 @@ def image_rows(x, k: int, s: int):
 
 
 def geometry(h: int, w: int, c: int, k: int, s: int, blocked: bool, scale: float,
-             precision) -> Geometry:
+             precision, exact: bool = False) -> Geometry:
     """The Geometry of a SAME conv (k, s) on an [h, w, c] image, read as s x s blocks
-    (``blocked``, from ``image_rows``) or as it is (from a previous layer's rows)."""
+    (``blocked``, from ``image_rows``) or as it is (from a previous layer's rows); ``exact``:
+    its output holds the oh x ow rows only (no conv reads it)."""
     from gcgjax.graph import same_padding
     oh, ph0, _ = same_padding(h, k, s)
     ow, pw0, _ = same_padding(w, k, s)
@@ -191,7 +205,7 @@ def geometry(h: int, w: int, c: int, k: int, s: int, blocked: bool, scale: float
         taps = tuple((i, j) for i in range(k) for j in range(k))
         stride, p0, q0 = s, ph0, pw0
     return Geometry(gh, gw, rows_for(gh * gw), taps, stride, p0, q0, oh, ow,
-                    rows_for(oh * ow), c, scale, precision)
+                    rows_for(oh * ow), c, scale, precision, exact)
 
 
 def supported(channels_in: int, channels: tuple[int, ...], kernels, strides) -> bool:

@@ -385,20 +385,23 @@ class GCGNet(nn.Module):
 
     def _encode_rows(self, obs: jax.Array) -> jax.Array:
         """The convs as Pallas kernels (``gcgjax.conv_kernel``), each reading the one before's
-        rows: uint8[B, h, w, F] -> f32[B, oh * ow * O] in the einsum path's order."""
+        rows: uint8[B, h, w, F] -> f32[B, oh * ow * O] in the einsum path's order (the last
+        conv writes its oh x ow rows only, so this is a reshape, not a slice)."""
         first, prec = self.convs[0], precision_of(self.cfg.model)
         b, h, w, f = obs.shape
         k, s = first.kernel_size, first.stride
         # obs - 127.5 is a half-integer below 128: exact in bf16 (half the bytes the backward's
         # gathers read) and in TF32; the 1/255 scales the products' sum.
         rows = conv_kernel.image_rows(obs.astype(jnp.bfloat16) - jnp.bfloat16(127.5), k, s)
-        geo = conv_kernel.geometry(h, w, f, k, s, k % s == 0 and s > 1, 1 / 255.0, prec)
+        geo = conv_kernel.geometry(h, w, f, k, s, k % s == 0 and s > 1, 1 / 255.0, prec,
+                                   exact=len(self.convs) == 1)
         y = first(rows, geo=geo)
-        for conv in self.convs[1:]:
+        for i, conv in enumerate(self.convs[1:], 2):
             geo = conv_kernel.geometry(geo.oh, geo.ow, y.shape[-1], conv.kernel_size,
-                                       conv.stride, False, 1.0, prec)
+                                       conv.stride, False, 1.0, prec,
+                                       exact=i == len(self.convs))
             y = conv(y, geo=geo)
-        return y[:, :geo.oh * geo.ow].reshape(b, -1)
+        return y.reshape(b, -1)
 
     def predict(self, z: jax.Array, actions: jax.Array) -> jax.Array:
         """z: f32[B, 2u]; actions: f32[B, K, H, A] -> out f32[B, K, H]."""

@@ -54,10 +54,10 @@ class ModelConfig:
     "pallas" = each conv one Pallas kernel (``gcgjax.conv_kernel``: patches gathered from the
     layer before's rows, the taps' products, bias and ReLU in one program an image; its backward
     in rows too), where the widths suit Triton (else "einsum"). Compiled for an H100 on a CPU
-    (1031e2f), it shortens the 3-seed step's chain of dependent kernels from 176 to 165 and the
-    64-seed step's from 153 to 130, writing 1,238 MB a step, not 1,297, at 3 seeds and 9,670,
-    not 11,574, at 64; not yet timed on a GPU, so not the default. Same numbers up to
-    rounding."""
+    (73589ce), it shortens the 3-seed step's chain of dependent kernels from 176 to 162 and the
+    64-seed step's from 153 to 127, writing 1,232 MB a step, not 1,297, at 3 seeds and 9,535,
+    not 11,574, at 64; not yet timed on a GPU, so not the default (``experiments.
+    check_conv_kernel`` compares it with "einsum" on a card). Same numbers up to rounding."""
     lstm_inputs: Literal["precompute", "per_step"] = "precompute"
     """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at
     once (few big GEMMs; materialises f32[H, B, K, 4u]), "per_step" = inside the unrolled loop

@@ -11,7 +11,7 @@ products in XLA), so gradients are those of ``conv_impl="einsum"`` up to roundin
 kernel runs in Pallas' interpret mode.
 
     geo = geometry(h, w, c, k, s, blocked, scale, precision)
-    y_rows = conv_rows(x_rows, taps_weights(kernel, geo) * scale, bias, geo)  # relu(conv + b)
+    y_rows = conv_rows(x_rows, kernel, bias, geo)  # relu(conv * scale + b)
 """
 from __future__ import annotations
 
@@ -141,17 +141,37 @@ def taps_weights(kernel, geo: Geometry):
     return kernel.reshape(q, s, q, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(q * q, s * s * c, o)
 
 
+def taps_gradient(xg, g, geo: Geometry, kernel_shape):
+    """The kernel's gradient f32[k, k, C, O] from the gathered rows xg [B, P, taps, C'] and the
+    outputs' gradient g f32[B, P, O], as one product whose result is in the kernel's layout: the
+    s x s blocks' dims are put in place in the gather's fusion, not by a transpose after it, and
+    the scale multiplies g (in the ReLU gradient's fusion), not the product."""
+    k, _, c, o = kernel_shape
+    b, p, t, _ = xg.shape
+    q = int(round(t ** 0.5))
+    if q != k:  # taps (qi, qj), channels (si, sj, c) -> (qi, si, qj, sj, c)
+        s = k // q
+        xg = xg.reshape(b, p, q, q, s, s, c).transpose(0, 1, 2, 4, 3, 5, 6)
+    if geo.scale != 1.0:
+        g = g * geo.scale
+    dk = jnp.einsum("bpf,bpo->fo", xg.reshape(b, p, k * k * c), g, precision=geo.precision,
+                    preferred_element_type=jnp.float32)
+    return dk.reshape(k, k, c, o)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
-def conv_rows(x_rows, w_taps, bias, geo: Geometry):
-    """relu(sum over taps of gathered rows @ w_taps[t] + bias) as rows. x_rows: [B, rows_in, C]
-    (f32, or bf16 values exact in it); w_taps f32[taps, C, O] (``taps_weights``); bias f32[O] ->
-    f32[B, rows_out, O] (zero rows after oh x ow), or f32[B, oh * ow, O] where ``geo.exact``."""
-    return _forward(x_rows, w_taps, bias, geo)
+def conv_rows(x_rows, kernel, bias, geo: Geometry):
+    """relu(sum over taps of gathered rows @ (kernel's taps * geo.scale) + bias) as rows.
+    x_rows: [B, rows_in, C'] (f32, or bf16 values exact in it); kernel f32[k, k, C, O]; bias
+    f32[O] -> f32[B, rows_out, O] (zero rows after oh x ow), or f32[B, oh * ow, O] where
+    ``geo.exact``."""
+    return _forward(x_rows, taps_weights(kernel, geo) * geo.scale, bias, geo)
 
 
-def _fwd(x_rows, w_taps, bias, geo):
-    y = conv_rows(x_rows, w_taps, bias, geo)
-    return y, (x_rows, w_taps, y)
+def _fwd(x_rows, kernel, bias, geo):
+    w_taps = taps_weights(kernel, geo) * geo.scale
+    y = _forward(x_rows, w_taps, bias, geo)
+    return y, (x_rows, w_taps, y, kernel)
 
 
 def _bwd(geo, res, dy):
@@ -159,17 +179,17 @@ def _bwd(geo, res, dy):
     # gradient from the input's rows gathered per tap (they are known from the forward on), the
     # input's from the taps' products gathered back to the rows that fed them. Only the oh * ow
     # real positions: the zero rows' gradient is zero, and XLA needs no power-of-two rows.
-    x_rows, w_taps, y = res
+    x_rows, w_taps, y, kernel = res
     prec = geo.precision
     valid = geo.oh * geo.ow
     g = jnp.where(y > 0, dy, 0.0)[:, :valid]  # the ReLU's gradient
     xg = x_rows[:, geo.index()[:valid]]  # [B, oh * ow, taps, C]
-    dw = jnp.einsum("bptc,bpo->tco", xg, g, precision=prec, preferred_element_type=jnp.float32)
+    dk = taps_gradient(xg, g, geo, kernel.shape)
     gt = jnp.einsum("bpo,tco->bptc", g, w_taps, precision=prec)
     b, p, t, c = gt.shape
     flat = jnp.concatenate([gt.reshape(b, p * t, c), jnp.zeros((b, 1, c), gt.dtype)], axis=1)
     dx = flat[:, geo.inverse()].sum(axis=2).astype(x_rows.dtype)
-    return dx, dw, g.sum((0, 1))
+    return dx, dk, g.sum((0, 1))
 
 
 conv_rows.defvjp(_fwd, _bwd)

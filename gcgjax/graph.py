@@ -130,8 +130,7 @@ class Conv(nn.Module):
         kernel = self.param("kernel", xavier, (k, k, c, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         if geo is not None:
-            return conv_kernel.conv_rows(x, conv_kernel.taps_weights(kernel, geo) * geo.scale,
-                                         bias, geo)
+            return conv_kernel.conv_rows(x, kernel, bias, geo)
         if self.impl != "lax":  # "pallas" where its kernel does not apply: the einsum path
             y = conv_patches_einsum(x, kernel, self.stride, self.precision)
         else:

@@ -218,7 +218,7 @@ if [ "$phase" = next ]; then  # a session's first call, most wanted first (a cal
 fi
 if [ "$phase" = conv_kernel ]; then  # model.conv_impl="pallas" (gcgjax/conv_kernel.py: each conv
   # one Pallas kernel gathering its patches from the layer before's rows, its backward in rows
-  # too) against the default einsum convs, one machine. Compiled for an H100 on a CPU (73589ce):
+  # too) against the default einsum convs, one machine. Compiled for an H100 on a CPU (e1ad628):
   # the step's chain 176 -> 162 kernels at 3 seeds and 153 -> 127 at 64; 1,297 -> 1,232 and
   # 11,574 -> 9,535 MB written a step. A fresh machine compiles each row for 50-90 s. First the
   # Triton kernels' encoding and gradients against the einsum convs' on this card.

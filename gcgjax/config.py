@@ -54,7 +54,7 @@ class ModelConfig:
     "pallas" = each conv one Pallas kernel (``gcgjax.conv_kernel``: patches gathered from the
     layer before's rows, the taps' products, bias and ReLU in one program an image; its backward
     in rows too), where the widths suit Triton (else "einsum"). Compiled for an H100 on a CPU
-    (73589ce), it shortens the 3-seed step's chain of dependent kernels from 176 to 162 and the
+    (e1ad628), it shortens the 3-seed step's chain of dependent kernels from 176 to 162 and the
     64-seed step's from 153 to 127, writing 1,232 MB a step, not 1,297, at 3 seeds and 9,535,
     not 11,574, at 64; not yet timed on a GPU, so not the default (``experiments.
     check_conv_kernel`` compares it with "einsum" on a card). Same numbers up to rounding."""

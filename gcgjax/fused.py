@@ -265,7 +265,10 @@ def _lstm_fwd_kernel(c0_ref, h0_ref, wx_ref, ug_ref, al_ref, be1_ref, be2_ref, b
     vec = lambda r: [r[g][None, :] for g in range(4)]
     al, be1, be2, bias = vec(al_ref), vec(be1_ref), vec(be2_ref), vec(bias_ref)
     cs_ref[0] = c0_ref[...]
-    load_wx = lambda t: [wx_ref[t, g] for g in range(4)]
+    # Each gate's W x is a column block of wx, read in place: a gate-major copy made outside
+    # would be a kernel of its own, on the update's chain after the W x product.
+    u = ug_ref.shape[1]
+    load_wx = lambda t: [wx_ref[t, :, g * u:(g + 1) * u] for g in range(4)]
 
     def step(t, carry):
         c, h, wx = carry
@@ -356,15 +359,14 @@ def lstm_forward(c0, h0, wx, u, alpha, beta1, beta2, bias, *, squash: bool, forg
     units = g4 // 4
     rows, blk = _rows_padded(n)
     pad = lambda x, ax: jnp.pad(x, [(0, rows - n) if d == ax else (0, 0) for d in range(x.ndim)])
-    args = [pad(c0, 0), pad(h0, 0), pad(_gate_major(wx, units), 2),
-            jnp.moveaxis(u.reshape(units, 4, units), 1, 0)]
+    args = [pad(c0, 0), pad(h0, 0), pad(wx, 1), jnp.moveaxis(u.reshape(units, 4, units), 1, 0)]
     args += [x.reshape(4, units) for x in (alpha, beta1, beta2, bias)]
     f32 = jnp.float32
     outs = [jax.ShapeDtypeStruct((steps, rows, units), f32),
             jax.ShapeDtypeStruct((steps + 1, rows, units), f32)]
     kernel = functools.partial(_lstm_fwd_kernel, steps=steps, squash=squash,
                                forget_bias=forget_bias, tf32=tf32)
-    hs, cs = _call(kernel, rows, blk, args, [0, 0, 2, None, None, None, None, None], outs, [1, 1],
+    hs, cs = _call(kernel, rows, blk, args, [0, 0, 1, None, None, None, None, None], outs, [1, 1],
                    interpret)
     return hs[:, :n], cs[:, :n]
 

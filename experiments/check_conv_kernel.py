@@ -28,8 +28,9 @@ TOLERANCE = {"highest": 1e-4, "high": 2e-2}
 def compare(cfg, obs: jax.Array) -> dict[str, float]:
     """max |Δ| / max |ref| of the encoding and of each encoder gradient: "pallas" against
     "einsum" under ``cfg``'s model (its other fields as they are). obs: uint8[N, h, w, F]."""
-    graphs = {impl: Graph(dataclasses.replace(
-        cfg, model=dataclasses.replace(cfg.model, conv_impl=impl))) for impl in ("einsum", "pallas")}
+    with_impl = lambda impl: dataclasses.replace(cfg, model=dataclasses.replace(cfg.model,
+                                                                              conv_impl=impl))
+    graphs = {impl: Graph(with_impl(impl)) for impl in ("einsum", "pallas")}
     params = noisy_params(graphs["einsum"])
 
     def both(g):
@@ -40,13 +41,10 @@ def compare(cfg, obs: jax.Array) -> dict[str, float]:
     (z_e, d_e), (z_p, d_p) = both(graphs["einsum"]), both(graphs["pallas"])
     rel = lambda a, b: float(jnp.abs(a - b).max() / jnp.abs(b).max())
     out = {"encoding": rel(z_p, z_e)}
-    for name in sorted(d_e):
-        if name.startswith("convs_") or name == "obs_fc":
-            for path, b in jax.tree_util.tree_flatten_with_path(d_e[name])[0]:
-                a = d_p[name]
-                for k in path:
-                    a = a[k.key]
-                out[name + jax.tree_util.keystr(path)] = rel(a, b)
+    encoder = lambda d: {k: v for k, v in d.items() if k.startswith("convs_") or k == "obs_fc"}
+    for (path, b), a in zip(jax.tree_util.tree_flatten_with_path(encoder(d_e))[0],
+                            jax.tree.leaves(encoder(d_p))):
+        out[jax.tree_util.keystr(path)] = rel(a, b)
     return out
 
 

@@ -5,10 +5,10 @@ the ReLU, with no patch stack or layout kernel between the layers' products.
 A layer reads its input as rows f32[B, R, C] (the input grid's positions row-major, then zero
 rows up to R, a power of two) and writes its output the same way, f32[B, P, O] (the oh x ow
 positions, then zero rows), so the next layer gathers from it as it is; the last layer writes
-its oh x ow rows only (``exact``), so the FC layer after it reads them with no slice between. The padding of SAME
-convolutions reads the last row, which is zero. The backward stays in rows too (gathers and
-products in XLA), so gradients are those of ``conv_impl="einsum"`` up to rounding. On CPU the
-kernel runs in Pallas' interpret mode.
+its oh x ow rows only (``exact``), which the FC layer after it reads with no slice between.
+The padding of SAME convolutions reads the last row, which is zero. The backward stays in rows
+too (gathers and products in XLA), so gradients are those of ``conv_impl="einsum"`` up to
+rounding. On CPU the kernel runs in Pallas' interpret mode.
 
     geo = geometry(h, w, c, k, s, blocked, scale, precision)
     y_rows = conv_rows(x_rows, kernel, bias, geo)  # relu(conv * scale + b)

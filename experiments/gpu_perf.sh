@@ -222,10 +222,10 @@ if [ "$phase" = conv_kernel ]; then  # model.conv_impl="pallas" (gcgjax/conv_ker
   # the step's chain 176 -> 162 kernels at 3 seeds and 153 -> 127 at 64; 1,297 -> 1,232 and
   # 11,574 -> 9,535 MB written a step. A fresh machine compiles each row for 50-90 s. First the
   # Triton kernels' encoding and gradients against the einsum convs' on this card.
-  timeout 100 python3 -m experiments.check_conv_kernel 2>&1 | grep -v -i warp \
+  timeout 140 python3 -m experiments.check_conv_kernel 2>&1 | grep -v -i warp \
     | tee "$OUT/check_conv_kernel.txt"
-  bench head 230 "" -- --seeds 3 64 --repeats 3 --chunk 50
-  bench conv-pallas 230 "" -- --seeds 3 64 --repeats 3 --chunk 50 --conv-impl pallas
+  bench head 220 "" -- --seeds 3 64 --repeats 3 --chunk 50
+  bench conv-pallas 220 "" -- --seeds 3 64 --repeats 3 --chunk 50 --conv-impl pallas
 fi
 if [ "$phase" = kernel_table ]; then  # the planner kernel with --planner-inputs table (f32: W x
   # looked up in the action table, a third of the kernel's products; the table built twice a

@@ -165,13 +165,13 @@ def conv_rows(x_rows, kernel, bias, geo: Geometry):
     x_rows: [B, rows_in, C'] (f32, or bf16 values exact in it); kernel f32[k, k, C, O]; bias
     f32[O] -> f32[B, rows_out, O] (zero rows after oh x ow), or f32[B, oh * ow, O] where
     ``geo.exact``."""
-    return _forward(x_rows, taps_weights(kernel, geo) * geo.scale, bias, geo)
+    return _fwd(x_rows, kernel, bias, geo)[0]
 
 
 def _fwd(x_rows, kernel, bias, geo):
     w_taps = taps_weights(kernel, geo) * geo.scale
     y = _forward(x_rows, w_taps, bias, geo)
-    return y, (x_rows, w_taps, y, kernel)
+    return y, (x_rows, w_taps, y, kernel)  # kernel: for its shape (alive anyway, as a param)
 
 
 def _bwd(geo, res, dy):

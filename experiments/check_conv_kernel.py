@@ -4,9 +4,12 @@ and every encoder gradient, on camera frames, at both matmul precisions.
     python -m experiments.check_conv_kernel [--variant collision_nobootstrap] [--obs 96]
 
 On a GPU this runs the Triton kernels themselves (the CPU test, tests/test_graph.py, runs them in
-Pallas' interpret mode). Prints, per precision, max |Δ| / max |reference| of the encoding and of
-each encoder parameter's gradient, and FAIL where one exceeds its tolerance (1e-4 at "highest",
-2e-2 at "high", the variants' TF32 on a GPU); exits 1 on a FAIL. A check, not a test.
+Pallas' interpret mode). The reference is the einsum convs at "highest" (f32). Per precision it
+prints max |Δ| / max |reference| of the encoding and of each encoder parameter's gradient for
+both implementations, and FAIL where "pallas"'s error exceeds twice "einsum"'s at the same
+precision or FLOOR, whichever is larger. At "high" (the variants' TF32 on a GPU) both round
+products to TF32, so their errors against f32 are of one size; the gradient of sum(sin(20 z))
+magnifies them 20-fold. Exits 1 on a FAIL. A check, not a test.
 """
 from __future__ import annotations
 
@@ -22,28 +25,28 @@ from experiments.check_fused import frames, noisy_params
 from gcgjax import variants
 from gcgjax.graph import Graph
 
-TOLERANCE = {"highest": 1e-4, "high": 2e-2}
+PRECISIONS = ("highest", "high")
+FLOOR = 1e-4  # f32 rounding of the sums in another order
 
 
-def compare(cfg, obs: jax.Array) -> dict[str, float]:
-    """max |Δ| / max |ref| of the encoding and of each encoder gradient: "pallas" against
-    "einsum" under ``cfg``'s model (its other fields as they are). obs: uint8[N, h, w, F]."""
-    with_impl = lambda impl: dataclasses.replace(cfg, model=dataclasses.replace(cfg.model,
-                                                                              conv_impl=impl))
-    graphs = {impl: Graph(with_impl(impl)) for impl in ("einsum", "pallas")}
-    params = noisy_params(graphs["einsum"])
+def with_model(cfg, **changes):
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **changes))
 
-    def both(g):
-        z = jax.jit(g.encode)(params, obs)
-        d = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(20.0 * g.encode(p, obs)))))(params)
-        return z, d["params"]
 
-    (z_e, d_e), (z_p, d_p) = both(graphs["einsum"]), both(graphs["pallas"])
+def encode_and_grad(cfg, params, obs: jax.Array) -> tuple[jax.Array, dict]:
+    """The encoding z [N, F] and the gradient of sum(sin(20 z)) for the encoder's parameters."""
+    g = Graph(cfg)
+    z = jax.jit(g.encode)(params, obs)
+    d = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(20.0 * g.encode(p, obs)))))(params)
+    return z, {k: v for k, v in d["params"].items() if k.startswith("convs_") or k == "obs_fc"}
+
+
+def errors(got, ref) -> dict[str, float]:
+    """max |Δ| / max |ref| of the encoding and of each encoder gradient leaf."""
     rel = lambda a, b: float(jnp.abs(a - b).max() / jnp.abs(b).max())
-    out = {"encoding": rel(z_p, z_e)}
-    encoder = lambda d: {k: v for k, v in d.items() if k.startswith("convs_") or k == "obs_fc"}
-    for (path, b), a in zip(jax.tree_util.tree_flatten_with_path(encoder(d_e))[0],
-                            jax.tree.leaves(encoder(d_p))):
+    out = {"encoding": rel(got[0], ref[0])}
+    for (path, b), a in zip(jax.tree_util.tree_flatten_with_path(ref[1])[0],
+                            jax.tree.leaves(got[1])):
         out[jax.tree_util.keystr(path)] = rel(a, b)
     return out
 
@@ -57,14 +60,20 @@ def main(argv=None) -> None:
     obs = frames(a.obs)
     print(f"backend {jax.default_backend()}, {jax.devices()[0].device_kind}, {a.variant}, "
           f"{a.obs} frames {tuple(obs.shape[1:])}", flush=True)
+    params = noisy_params(Graph(base))
+    ref = encode_and_grad(with_model(base, conv_impl="einsum", matmul_precision="highest"),
+                          params, obs)
     failed = False
-    for prec, tol in TOLERANCE.items():
-        cfg = dataclasses.replace(base, model=dataclasses.replace(base.model,
-                                                                  matmul_precision=prec))
-        for name, err in compare(cfg, obs).items():
-            bad = not np.isfinite(err) or err > tol
+    print(f"{'':8s} {'':32s} {'einsum':>9s} {'pallas':>9s}   (against einsum at highest)")
+    for prec in PRECISIONS:
+        err = {impl: errors(encode_and_grad(with_model(base, conv_impl=impl,
+                                                        matmul_precision=prec), params, obs), ref)
+               for impl in ("einsum", "pallas")}
+        for name, e in err["einsum"].items():
+            p = err["pallas"][name]
+            bad = not np.isfinite(p) or p > max(2.0 * e, FLOOR)
             failed |= bad
-            print(f"{prec:8s} {name:32s} {err:.2e}{'  FAIL' if bad else ''}", flush=True)
+            print(f"{prec:8s} {name:32s} {e:9.2e} {p:9.2e}{'  FAIL' if bad else ''}", flush=True)
     print("FAIL" if failed else "all within tolerance")
     sys.exit(1 if failed else 0)
 

@@ -5,6 +5,8 @@
 #                                                         # a checkpoint's cost (bench_save)
 #   bash experiments/gpu_perf.sh conv_kernel              # conv_impl "pallas" (one kernel a conv)
 #                                                         # against the einsum convs, 3 and 64
+#   bash experiments/gpu_perf.sh conv_cli [MIN]           # the Pallas convs' card check, the CLI
+#                                                         # run with them (MIN minutes), 128 seeds
 #   bash experiments/gpu_perf.sh kernel_lanes ["SEEDS"]   # the planner kernel against the array
 #                                                         # ops at SEEDS (default "8 16 32")
 #   bash experiments/gpu_perf.sh kernel_table ["SEEDS"]   # the planner kernel looking W x up
@@ -226,6 +228,18 @@ if [ "$phase" = conv_kernel ]; then  # model.conv_impl="pallas" (gcgjax/conv_ker
     | tee "$OUT/check_conv_kernel.txt"
   bench head 220 "" -- --seeds 3 64 --repeats 3 --chunk 50
   bench conv-pallas 220 "" -- --seeds 3 64 --repeats 3 --chunk 50 --conv-impl pallas
+fi
+if [ "$phase" = conv_cli ]; then  # after conv_kernel's rows (491e1ea, H200: 3 seeds 1.804 ->
+  # 1.774 ms, 64 seeds 22.208 -> 21.937): the card check against an f32 reference, then the CLI's
+  # 3-seed paper run for MIN minutes (default 2.5) with the Pallas convs where the check passes
+  # (the default convs where not), then 128 seeds (goal 2) with each
+  timeout 150 python3 -m experiments.check_conv_kernel 2>&1 | grep -v -i warp \
+    | tee "$OUT/check_conv_kernel.txt"
+  if [ "${PIPESTATUS[0]}" = 0 ]; then conv="--model.conv-impl=pallas"; else conv=""; fi
+  echo "=== CLI flags: '$conv'" | tee -a "$OUT/bench.txt"
+  TRAIN_FLAGS="$conv ${TRAIN_FLAGS:-}" cli_run "${2:-2.5}" collision_nobootstrap
+  bench conv-pallas-128 110 "" -- --seeds 128 --repeats 3 --chunk 50 --conv-impl pallas
+  bench head-128 110 "" -- --seeds 128 --repeats 3 --chunk 50
 fi
 if [ "$phase" = kernel_table ]; then  # the planner kernel with --planner-inputs table (f32: W x
   # looked up in the action table, a third of the kernel's products; the table built twice a

@@ -53,11 +53,11 @@ class ModelConfig:
     convolution under a seed vmap: 4.43 against 2.31 ms a step at 3 seeds, H100, 94fa479);
     "pallas" = each conv one Pallas kernel (``gcgjax.conv_kernel``: patches gathered from the
     layer before's rows, the taps' products, bias and ReLU in one program an image; its backward
-    in rows too), where the widths suit Triton (else "einsum"). Compiled for an H100 on a CPU
-    (e1ad628), it shortens the 3-seed step's chain of dependent kernels from 176 to 162 and the
-    64-seed step's from 153 to 127, writing 1,232 MB a step, not 1,297, at 3 seeds and 9,535,
-    not 11,574, at 64; not yet timed on a GPU, so not the default (``experiments.
-    check_conv_kernel`` compares it with "einsum" on a card). Same numbers up to rounding."""
+    in rows too), where the widths suit Triton (else "einsum"). Not the default: on an H200
+    (4237d5c) it was 1-2% faster in 50-step chunks but 10% slower in the CLI's 500-step chunks
+    (1.951 against 1.773 ms a step at 3 seeds; the CLI run 515.5 against 565.1 env-steps/s per
+    seed); ``experiments/results/README.md``, "Session of 2026-12-25 (from 08:06 UTC)". Same
+    numbers up to rounding (``experiments.check_conv_kernel`` checks it on a card)."""
     lstm_inputs: Literal["precompute", "per_step"] = "precompute"
     """How the LSTM inputs (action branch + W x) are computed: "precompute" = for all H steps at
     once (few big GEMMs; materialises f32[H, B, K, 4u]), "per_step" = inside the unrolled loop

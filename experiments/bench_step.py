@@ -32,10 +32,14 @@ from gcgjax.config import ModelConfig, TrainConfig
 from gcgjax.loop import Trainer, seed_keys
 
 
-def sized(cfg, env: str, chunk: int):
-    """cfg in ``env`` with ``chunk``-step calls and a replay just big enough for a benchmark."""
+def sized(cfg, env: str, chunk: int, capacity: int | None = None):
+    """cfg in ``env`` with ``chunk``-step calls and a replay of ``capacity`` transitions a car
+    (default: just big enough for a benchmark, 4 chunks)."""
+    least = 4 * cfg.horizon + 8
+    if capacity is not None and capacity < least:
+        raise ValueError(f"--replay-capacity {capacity}: at least {least} (4 H + 8) transitions")
     return dataclasses.replace(cfg, train=dataclasses.replace(
-        cfg.train, env=env, replay_capacity=max(4 * chunk, 4 * cfg.horizon + 8),
+        cfg.train, env=env, replay_capacity=capacity or max(4 * chunk, least),
         chunk_steps=chunk))
 
 
@@ -144,12 +148,18 @@ def main(argv=None) -> None:
                         "config's)")
     add_model_flags(p)
     p.add_argument("--chunk", type=int, default=100)
+    p.add_argument("--replay-capacity", type=int, default=None,
+                   help="transitions the replay holds a car (default: 4 chunks; the CLI's run "
+                        "holds the variant's train.replay_capacity)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--trace", default=None, help="write a profiler trace of one chunk here")
     p.add_argument("--tag", default="", help="label carried into the JSON line")
     a = p.parse_args(argv)
-    base = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
-                 a.chunk)
+    try:
+        base = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
+                     a.chunk, a.replay_capacity)
+    except ValueError as e:
+        p.error(str(e))  # exit code 2
     dev = jax.devices()[0]
     print(f"device: {dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}, variant "
           f"{a.variant}, H={base.horizon}, batch {base.train.batch_size}, precision "
@@ -169,7 +179,7 @@ def main(argv=None) -> None:
         r = measure(cfg, s, a.chunk, a.repeats, a.trace, learn=u != 0)
         r.update(tag=a.tag, device=dev.device_kind, variant=a.variant, eval_every=m, eval_plan=ep,
                  cuda_graphs=a.cuda_graphs, dot_merger=cfg.train.dot_merger,
-                 learn_replay=cfg.train.learn_replay,
+                 learn_replay=cfg.train.learn_replay, replay_capacity=cfg.train.replay_capacity,
                  compile_options=compile_options.for_run(cfg, s),
                  planner_kernel_used=compile_options.planner_kernel(cfg, s),
                  **{n: getattr(cfg.model, n) for n in MODEL_FLAGS})

@@ -7,6 +7,8 @@
 #                                                         # against the einsum convs, 3 and 64
 #   bash experiments/gpu_perf.sh conv_cli [MIN]           # the Pallas convs' card check, the CLI
 #                                                         # run with them (MIN minutes), 128 seeds
+#   bash experiments/gpu_perf.sh conv_chunk               # the Pallas convs and the einsum convs
+#                                                         # at 3 seeds: chunk and replay size apart
 #   bash experiments/gpu_perf.sh kernel_lanes ["SEEDS"]   # the planner kernel against the array
 #                                                         # ops at SEEDS (default "8 16 32")
 #   bash experiments/gpu_perf.sh kernel_table ["SEEDS"]   # the planner kernel looking W x up
@@ -240,6 +242,17 @@ if [ "$phase" = conv_cli ]; then  # after conv_kernel's rows (491e1ea, H200: 3 s
   TRAIN_FLAGS="$conv ${TRAIN_FLAGS:-}" cli_run "${2:-2.5}" collision_nobootstrap
   bench conv-pallas-128 110 "" -- --seeds 128 --repeats 3 --chunk 50 --conv-impl pallas
   bench head-128 110 "" -- --seeds 128 --repeats 3 --chunk 50
+fi
+if [ "$phase" = conv_chunk ]; then  # why the Pallas convs were 1-2% faster in 50-step chunks but
+  # 10% slower in 500-step ones (4237d5c, H200: 1.951 against 1.773 ms at 3 seeds; the CLI run
+  # 515.5 against 565.1 env-steps/s per seed): the loop's length and the replay's size (the
+  # bench's default, 4 chunks) apart, each impl, 3 seeds, one machine (~45 s a cold row)
+  for impl in pallas einsum; do
+    for cr in 50:200 500:2000 50:2000 500:200; do
+      bench "$impl-c${cr%:*}-r${cr#*:}" 70 "" -- --seeds 3 --repeats 3 --chunk ${cr%:*} \
+        --replay-capacity ${cr#*:} --conv-impl $impl
+    done
+  done
 fi
 if [ "$phase" = kernel_table ]; then  # the planner kernel with --planner-inputs table (f32: W x
   # looked up in the action table, a third of the kernel's products; the table built twice a

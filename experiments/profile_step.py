@@ -494,6 +494,8 @@ def main(argv=None) -> None:
     ap.add_argument("--env", default="cluttered_hallway")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--chunk", type=int, default=20)
+    ap.add_argument("--replay-capacity", type=int, default=None,
+                    help="transitions the replay holds a car (default: 4 chunks)")
     add_model_flags(ap)
     ap.add_argument("--eval-plan", choices=EVAL_PLANS, default=None,
                     help="how the eval car's plan is launched (train.eval_plan)")
@@ -529,8 +531,11 @@ def main(argv=None) -> None:
         flags = os.environ.get("XLA_FLAGS", "")
         if "xla_gpu_enable_command_buffer" not in flags:
             os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_enable_command_buffer=").strip()
-    cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
-                a.chunk)
+    try:
+        cfg = sized(with_model_flags(presets.apply(a.preset, variants.get(a.variant)), a), a.env,
+                    a.chunk, a.replay_capacity)
+    except ValueError as e:
+        ap.error(str(e))  # exit code 2
     if a.eval_plan:
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, eval_plan=a.eval_plan))
     if a.learn_replay:

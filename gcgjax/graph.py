@@ -95,12 +95,14 @@ def conv_patches_einsum(x: jax.Array, kernel: jax.Array, stride: int,
         q = k // stride
         x = space_to_depth(x, k, stride)  # b, hb, wb, s, s, c
         cols = [x[:, i:i + oh, j:j + ow] for i in range(q) for j in range(q)]
+        # Patches [b, oh, ow, i, u, j, v, c]: the kernel's own order (row = i s + u, column =
+        # j s + v), so the kernel enters the GEMM as a reshape, and no operand needs a transpose
+        # kernel of its own to agree with the other's contraction order.
         p = jnp.stack(cols, axis=3).reshape(b, oh, ow, q, q, stride, stride, c)
-        kr = kernel.reshape(q, stride, q, stride, c, o).transpose(0, 2, 1, 3, 4, 5)
-        if p.dtype != kr.dtype:  # bf16 patches: converted to f32 inside the GEMM's kernel
-            return jax.lax.dot_general(p, kr, (((3, 4, 5, 6, 7), (0, 1, 2, 3, 4)), ((), ())),
-                                       precision=precision, preferred_element_type=jnp.float32)
-        return jnp.einsum("bhwijuvc,ijuvco->bhwo", p, kr, precision=precision)
+        p = p.transpose(0, 1, 2, 3, 5, 4, 6, 7)
+        kr = kernel.reshape(q, stride, q, stride, c, o)
+        return jax.lax.dot_general(p, kr, (((3, 4, 5, 6, 7), (0, 1, 2, 3, 4)), ((), ())),
+                                   precision=precision, preferred_element_type=jnp.float32)
     x = jnp.pad(x, ((0, 0), (ph0, ph1), (pw0, pw1), (0, 0)))
     cols = [x[:, i:i + stride * (oh - 1) + 1:stride, j:j + stride * (ow - 1) + 1:stride]
             for i in range(k) for j in range(k)]

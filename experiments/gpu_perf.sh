@@ -246,10 +246,11 @@ fi
 if [ "$phase" = conv_chunk ]; then  # why the Pallas convs were 1-2% faster in 50-step chunks but
   # 10% slower in 500-step ones (4237d5c, H200: 1.951 against 1.773 ms at 3 seeds; the CLI run
   # 515.5 against 565.1 env-steps/s per seed): the loop's length and the replay's size (the
-  # bench's default, 4 chunks) apart, each impl, 3 seeds, one machine (~45 s a cold row)
+  # bench's default, 4 chunks) apart, each impl, 3 seeds, one machine (~45 s a cold row on an
+  # H200, ~60 s on an H100: 7561906's call at 70 s a row lost six of its eight rows)
   for impl in pallas einsum; do
     for cr in 50:200 500:2000 50:2000 500:200; do
-      bench "$impl-c${cr%:*}-r${cr#*:}" 70 "" -- --seeds 3 --repeats 3 --chunk ${cr%:*} \
+      bench "$impl-c${cr%:*}-r${cr#*:}" 120 "" -- --seeds 3 --repeats 3 --chunk ${cr%:*} \
         --replay-capacity ${cr#*:} --conv-impl $impl
     done
   done
@@ -285,7 +286,7 @@ if [ "$phase" = cand64 ]; then  # the tree and each candidate patch where the st
   # throughput (64 and 128 seeds: the tree's 128-seed row with the kernel is goal 2's, never timed)
   # and at 3 (goal 1's step), one call (~500 s on an H100: ~60 s of compile a row)
   CAND_SEEDS=${CAND_SEEDS:-64 128 3}
-  bench head 250 "" -- --seeds $CAND_SEEDS --repeats 3 --chunk 50
+  bench head 300 "" -- --seeds $CAND_SEEDS --repeats 3 --chunk 50  # 250 s lost 7561906's 3
   candidates 250
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8

@@ -19,6 +19,8 @@
 #                                                         # a triton_gemm_any row)
 #   bash experiments/gpu_perf.sh cand64                   # this tree, then each candidate, at
 #                                                         # 64, 128 and 3 seeds (CAND_SEEDS)
+#   bash experiments/gpu_perf.sh cand3                    # this tree and each candidate at 3
+#                                                         # seeds, chunk 500, twice in turn
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
 #                                                         # seeds, dql at 1 and 8
 #   bash experiments/gpu_perf.sh table [ours|dql]         # step-seeds/s at 1 3 8 16 32 64 128
@@ -194,10 +196,11 @@ cand_check() {  # cand_check NAME TIMEOUT [ARGS...]: check_fused (planner agreem
 candidates() {  # each experiments/candidates/*.patch timed at 3 and 64 seeds (at 64 the step
   # is bound by throughput, and a patch that is even at 3 may pay there); CAND=GLOB: only the
   # patches it names (CAND='learn_*'); CAND_SEEDS: other seed counts (a patch to the planner
-  # kernel, which "auto" takes from 8 seeds a device only: CAND_SEEDS="16 64")
+  # kernel, which "auto" takes from 8 seeds a device only: CAND_SEEDS="16 64"); CAND_ARGS: more
+  # bench_step flags (CAND_ARGS="--chunk 500": the CLI's chunk)
   for p in experiments/candidates/${CAND:-*}.patch; do
     [ -e "$p" ] || continue  # none waiting
-    cand_seeds "$(basename "$p" .patch)" "$1" "${CAND_SEEDS:-3 64}"
+    cand_seeds "$(basename "$p" .patch)" "$1" "${CAND_SEEDS:-3 64}" ${CAND_ARGS:-}
   done
 }
 combo() {  # combo TIMEOUT A+B+... "SEEDS" [ARGS...]: the named candidate patches applied
@@ -288,6 +291,15 @@ if [ "$phase" = cand64 ]; then  # the tree and each candidate patch where the st
   CAND_SEEDS=${CAND_SEEDS:-64 128 3}
   bench head 300 "" -- --seeds $CAND_SEEDS --repeats 3 --chunk 50  # 250 s lost 7561906's 3
   candidates 250
+fi
+if [ "$phase" = cand3 ]; then  # the tree and each candidate patch at 3 seeds (goal 1's step) in
+  # the CLI's 500-step chunks, twice in turn: 3-seed rows move ~2% between processes (7561906,
+  # H100: 1.917 and 1.875 ms for one program), more than a patch that only removes kernels off
+  # the chain may gain (~150 s a round: a cold compile a row, then the XLA cache)
+  for r in 1 2; do
+    bench "head-r$r" 150 "" -- --seeds 3 --repeats 3 --chunk 500
+    CAND_SEEDS=3 CAND_ARGS="--chunk 500" candidates 150
+  done
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8
   profile 64 130

@@ -56,7 +56,7 @@ class ModelConfig:
     in rows too), where the widths suit Triton (else "einsum"). Not the default: on an H200
     (4237d5c) it was 1-2% faster in 50-step chunks but 10% slower in the CLI's 500-step chunks
     (1.951 against 1.773 ms a step at 3 seeds; the CLI run 515.5 against 565.1 env-steps/s per
-    seed), and on an H100 (7561906) 3-4% slower at both chunk lengths and both replay sizes
+    seed), and on an H100 (7561906) 2.7-3.7% slower at both chunk lengths and replay sizes
     (``experiments/results/README.md``, sessions of 2026-12-25). Same numbers up to rounding
     (``experiments.check_conv_kernel`` checks it on a card)."""
     lstm_inputs: Literal["precompute", "per_step"] = "precompute"

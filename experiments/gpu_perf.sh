@@ -295,15 +295,12 @@ fi
 if [ "$phase" = cand3 ]; then  # the tree and each candidate patch at 3 seeds (goal 1's step) in
   # the CLI's 500-step chunks, twice in turn: 3-seed rows move ~2% between processes (7561906,
   # H100: 1.917 and 1.875 ms for one program), more than a patch that only removes kernels off
-  # the chain may gain (~200 s a round: a cold compile a row, then the XLA cache). With a row of
-  # no split-K GEMMs (compiled for an H100 on a CPU: the chain 172 -> 168 kernels, 869 -> 843
-  # kernels, each update's conv 0 weight gradient without its reduce kernel; on a card the
-  # autotuner picks split-K by timing, so only a card can tell)
+  # the chain may gain (~200 s a round: a cold compile a row, then the XLA cache). (a11a270,
+  # H200: a row with XLA's split-K forced off, --xla_gpu_experimental_force_split_k=1, was 4-5%
+  # slower in both rounds; experiments/candidates/README.md.)
   for r in 1 2; do
     bench "head-r$r" 150 "" -- --seeds 3 --repeats 3 --chunk 500
     CAND_SEEDS=3 CAND_ARGS="--chunk 500" candidates 150
-    bench "splitk1-r$r" 150 "--xla_gpu_experimental_force_split_k=1" -- --seeds 3 --repeats 3 \
-      --chunk 500
   done
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8

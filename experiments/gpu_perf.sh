@@ -21,8 +21,8 @@
 #                                                         # 64, 128 and 3 seeds (CAND_SEEDS)
 #   bash experiments/gpu_perf.sh cand3                    # this tree and each candidate at 3
 #                                                         # seeds, chunk 500, twice in turn
-#   bash experiments/gpu_perf.sh cand_kernel              # planner-kernel candidates at 16 and
-#                                                         # 64 seeds, and their agreement
+#   bash experiments/gpu_perf.sh cand_kernel              # planner-kernel candidates at 64
+#                                                         # seeds, and their agreement
 #   bash experiments/gpu_perf.sh prof64_seeds             # the profile at 64 seeds; ours at 1-128
 #                                                         # seeds, dql at 1 and 8
 #   bash experiments/gpu_perf.sh table [ours|dql]         # step-seeds/s at 1 3 8 16 32 64 128
@@ -306,12 +306,12 @@ if [ "$phase" = cand3 ]; then  # the tree and each candidate patch at 3 seeds (g
   done
 fi
 if [ "$phase" = cand_kernel ]; then  # planner-kernel candidates (experiments/candidates/planner_*,
-  # or CAND=GLOB) where "auto" takes the kernel, from 8 seeds a device: the tree and each patch
-  # at 16 and 64 seeds, then the kernel's agreement with the f32 array ops on 256 frames and its
-  # plan time at 16 seeds x 2 cars, the tree's and each patch's (~450 s: a cold compile a row)
-  bench head 250 "" -- --seeds 16 64 --repeats 3 --chunk 50
-  CAND=${CAND:-planner_*} CAND_SEEDS="16 64" candidates 250
-  check 150 256 --seeds 16 --candidates pallas
+  # or CAND=GLOB) where the plan is half the step: the tree and each patch at 64 seeds
+  # (CAND_SEEDS), then each patch's kernel against the f32 array ops on 256 frames, with the
+  # plan times of both at 16 seeds x 2 cars (the tree's kernel: 100% same best sequence, rho
+  # 1.000000, d2169b5). ~100 s a row cold, ~80 s a check: ~460 s for two patches
+  bench head 200 "" -- --seeds ${CAND_SEEDS:-64} --repeats 3 --chunk 50
+  CAND=${CAND:-planner_*} CAND_SEEDS=${CAND_SEEDS:-64} candidates 200
   for p in experiments/candidates/${CAND:-planner_*}.patch; do
     [ -e "$p" ] && cand_check "$(basename "$p" .patch)" 150 --obs 256 --seeds 16 --candidates pallas
   done

@@ -307,12 +307,13 @@ if [ "$phase" = cand3 ]; then  # the tree and each candidate patch at 3 seeds (g
 fi
 if [ "$phase" = cand_kernel ]; then  # planner-kernel candidates (experiments/candidates/planner_*,
   # or CAND=GLOB) where the plan is half the step: the tree and each patch at 64 seeds
-  # (CAND_SEEDS), then each patch's kernel against the f32 array ops on 256 frames, with the
-  # plan times of both at 16 seeds x 2 cars (the tree's kernel: 100% same best sequence, rho
-  # 1.000000, d2169b5). ~100 s a row cold, ~80 s a check: ~460 s for two patches
+  # (CAND_SEEDS), then each patch that changes the kernel's arithmetic (planner_fast_*) against
+  # the f32 array ops on 256 frames, with the plan times of both at 16 seeds x 2 cars (the
+  # tree's kernel: 100% same best sequence, rho 1.000000, d2169b5). ~100 s a row cold, ~80 s a
+  # check: ~560 s for three patches, two checked (the last check may be cut)
   bench head 200 "" -- --seeds ${CAND_SEEDS:-64} --repeats 3 --chunk 50
   CAND=${CAND:-planner_*} CAND_SEEDS=${CAND_SEEDS:-64} candidates 200
-  for p in experiments/candidates/${CAND:-planner_*}.patch; do
+  for p in experiments/candidates/${CAND:-planner_fast_*}.patch; do
     [ -e "$p" ] && cand_check "$(basename "$p" .patch)" 150 --obs 256 --seeds 16 --candidates pallas
   done
 fi

@@ -310,7 +310,8 @@ if [ "$phase" = cand_kernel ]; then  # planner-kernel candidates (experiments/ca
   # (CAND_SEEDS), then each patch that changes the kernel's arithmetic (planner_fast_*) against
   # the f32 array ops on 256 frames, with the plan times of both at 16 seeds x 2 cars (the
   # tree's kernel: 100% same best sequence, rho 1.000000, d2169b5). ~100 s a row cold, ~80 s a
-  # check: ~560 s for three patches, two checked (the last check may be cut)
+  # check: ~640 s for the three patches waiting on 2026-12-25, past a call's 600, so the last
+  # check (planner_fast_sigmoid's, in name order) may be cut; CAND=... narrows it
   bench head 200 "" -- --seeds ${CAND_SEEDS:-64} --repeats 3 --chunk 50
   CAND=${CAND:-planner_*} CAND_SEEDS=${CAND_SEEDS:-64} candidates 200
   for p in experiments/candidates/${CAND:-planner_fast_*}.patch; do

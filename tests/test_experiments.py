@@ -318,3 +318,39 @@ def test_bench_graph_counts_the_planner_kernels_products_as_the_array_ops():
     assert abs(kernel - direct) < 1e-3 * direct
     assert table < 0.8 * direct
     assert count(2, "--model.planner-kernel=pallas") == 2 * kernel
+
+
+def test_kernel_ptx_counts_a_loops_instructions_from_ptx_text():
+    """experiments.kernel_ptx reads a kernel's PTX as ptxas gets it: a loop is the lines from its
+    label to the branch back; Triton's inline asm puts several instructions on a line, and a
+    ``{ .reg ...; ...; }`` block holds instructions but for its declarations."""
+    from experiments import kernel_ptx
+    ptx = "\n".join([
+        ".visible .entry _kernel(",
+        "\t.reg .f32 \t%r<9>;",
+        "\tmov.u32 \t%r1, 0;",              # before the loop: not counted in it
+        "$L__BB0_1:",
+        "\t// begin inline asm",
+        "\tmov.u32 %r2, 0x0; mov.u32 %r3, 0x0; ld.global.v2.b32 { %r2, %r3 }, [ %rd1 + 0 ];",
+        "\t// end inline asm",
+        "\tst.shared.b32 \t[%rd3], %r2;",
+        "\tbar.sync \t0;",
+        "\t{ .reg .f32 t; mul.f32 t, %r4, 0fBFB8AA3B; ex2.approx.ftz.f32 t, t; "
+        "rcp.approx.ftz.f32 %r5, t; }",
+        "\tfma.rn.f32 \t%r6, %r5, %r4, %r3;",
+        "\tsetp.lt.s32 \t%p1, %r7, 16;",
+        "\t@%p1 bra \t$L__BB0_1;",
+        "\tret;",
+        "}"])
+    assert kernel_ptx.loop_instructions(ptx) == [11]  # 3 + 1 + 1 + 3 + 1 + 1 + 1
+    ops = kernel_ptx.opcode_counts(ptx, ("ld.global", "st.shared", "ex2.approx", "fma.rn", "mul",
+                                         "setp", "bra", "mov"))
+    assert ops == {"ld.global": 1, "st.shared": 1, "ex2.approx": 1, "fma.rn": 1, "mul": 1,
+                   "setp": 1, "bra": 1, "mov": 3}
+    report = ("ptxas info    : Used 255 registers, used 1 barriers, 632 bytes cumulative stack\n"
+              "    632 bytes stack frame, 744 bytes spill stores, 680 bytes spill loads")
+    assert kernel_ptx.ptxas_report(report) == {"registers": 255, "spill_stores": 744,
+                                               "spill_loads": 680}
+    assert kernel_ptx.shared_bytes('module attributes {"ttg.shared" = 1 : i32, ttg.shared = '
+                                   '32768 : i32}') == 32768
+    assert kernel_ptx.main(["--ptx", "no/such.ptx"]) == 2

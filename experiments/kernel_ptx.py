@@ -124,8 +124,10 @@ def compile_kernel(card: str, variant: str, dump: str, block: int | None, warps:
     f = jax.jit(lambda p, z, a: fused.rollout_heads(cfg, p, z, a, interpret=False))
     with gpu_targets.compiling_for(dev):
         f.lower(*gpu_targets.placed(args, dev)).compile()
-    ptx = [p for p in sorted(glob.glob(os.path.join(dump, "*.ptx")))
-           if ".entry" in open(p).read() and "_kernel" in open(p).read()]
+    def is_kernel(path):
+        text = open(path).read()
+        return ".entry" in text and "_kernel" in text
+    ptx = [p for p in sorted(glob.glob(os.path.join(dump, "*.ptx"))) if is_kernel(p)]
     llvm = sorted(glob.glob(os.path.join(dump, "*_kernel.triton-to-llvm.txt")))
     if not ptx:
         raise RuntimeError(f"no kernel PTX in {dump}")
@@ -142,6 +144,12 @@ def main(argv=None) -> int:
     ap.add_argument("--dump", help="keep XLA's dumps here (default: a temporary folder)")
     ap.add_argument("--ptx", help="read this kernel PTX (a dump kept before) instead of compiling")
     a = ap.parse_args(argv)
+    from gcgjax import variants
+    try:
+        variants.get(a.variant)
+    except ValueError as e:
+        print(f"kernel_ptx: {e}", file=sys.stderr)
+        return 2
     with tempfile.TemporaryDirectory() as tmp:
         dump = a.dump or tmp
         if a.ptx:

@@ -320,7 +320,7 @@ def test_bench_graph_counts_the_planner_kernels_products_as_the_array_ops():
     assert count(2, "--model.planner-kernel=pallas") == 2 * kernel
 
 
-def test_kernel_ptx_counts_a_loops_instructions_from_ptx_text():
+def test_kernel_ptx_counts_a_loops_instructions_from_ptx_text(capsys):
     """experiments.kernel_ptx reads a kernel's PTX as ptxas gets it: a loop is the lines from its
     label to the branch back; Triton's inline asm puts several instructions on a line, and a
     ``{ .reg ...; ...; }`` block holds instructions but for its declarations."""
@@ -354,3 +354,6 @@ def test_kernel_ptx_counts_a_loops_instructions_from_ptx_text():
     assert kernel_ptx.shared_bytes('module attributes {"ttg.shared" = 1 : i32, ttg.shared = '
                                    '32768 : i32}') == 32768
     assert kernel_ptx.main(["--ptx", "no/such.ptx"]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert kernel_ptx.main(["--variant", "no_such_variant", "--ptx", "no/such.ptx"]) == 2
+    assert "unknown variant" in capsys.readouterr().err

@@ -307,15 +307,15 @@ if [ "$phase" = cand3 ]; then  # the tree and each candidate patch at 3 seeds (g
 fi
 if [ "$phase" = cand_kernel ]; then  # planner-kernel candidates (experiments/candidates/planner_*,
   # or CAND=GLOB) where the plan is half the step: the tree and each patch at 64 seeds
-  # (CAND_SEEDS), then each patch that changes the kernel's arithmetic (planner_fast_*) against
-  # the f32 array ops on 256 frames, with the plan times of both at 16 seeds x 2 cars (the
-  # tree's kernel: 100% same best sequence, rho 1.000000, d2169b5). ~100 s a row cold, ~80 s a
-  # check: ~640 s for the three patches waiting on 2026-12-25, past a call's 600, so the last
-  # check (planner_fast_sigmoid's, in name order) may be cut; CAND=... narrows it
+  # (CAND_SEEDS), then the patches named in CHECK (default: the two arithmetic changes;
+  # planner_fast_math_pairs does planner_fast_math's sums in its order) against the f32 array
+  # ops on 256 frames, with the plan times of both at 16 seeds x 2 cars (the tree's kernel: 100%
+  # same best sequence, rho 1.000000, d2169b5). ~100 s a row cold, ~80 s a check: ~560 s
   bench head 200 "" -- --seeds ${CAND_SEEDS:-64} --repeats 3 --chunk 50
   CAND=${CAND:-planner_*} CAND_SEEDS=${CAND_SEEDS:-64} candidates 200
-  for p in experiments/candidates/${CAND:-planner_fast_*}.patch; do
-    [ -e "$p" ] && cand_check "$(basename "$p" .patch)" 150 --obs 256 --seeds 16 --candidates pallas
+  for n in ${CHECK:-planner_fast_math planner_fast_sigmoid}; do
+    [ -e "experiments/candidates/$n.patch" ] \
+      && cand_check "$n" 150 --obs 256 --seeds 16 --candidates pallas
   done
 fi
 if [ "$phase" = prof64_seeds ]; then  # the profile at 64 seeds, ours against seeds, dql at 1 and 8

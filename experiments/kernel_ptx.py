@@ -167,7 +167,7 @@ def main(argv=None) -> int:
                 print(f"kernel_ptx: {e}", file=sys.stderr)
                 return 2
         ptx = open(ptx_path).read()
-        arch, ptxas = "sm_90a", _ptxas()
+        arch, ptxas = "sm_90a", _ptxas()  # both cards (H100, H200) are sm_90
         report = {}
         if ptxas:
             r = subprocess.run([ptxas, f"-arch={arch}", "-v", ptx_path, "-o",
@@ -176,7 +176,8 @@ def main(argv=None) -> int:
             report = ptxas_report(r.stdout + r.stderr)
         shared = shared_bytes(open(llvm_path).read()) if llvm_path else None
     loops = loop_instructions(ptx)
-    print(f"planner kernel of {a.variant}, compiled for {a.target} ({arch}) without a GPU")
+    print(f"planner kernel PTX read from {a.ptx}, assembled for {arch}" if a.ptx else
+          f"planner kernel of {a.variant}, compiled for {a.target} ({arch}) without a GPU")
     print(f"PTX lines {len(ptx.splitlines())}; instructions in its loops (a thread, an "
           f"iteration): {loops}")
     print("opcodes: " + ", ".join(f"{k} {v}" for k, v in opcode_counts(ptx).items()))

@@ -76,8 +76,57 @@ def supported(cfg: Config, num_sequences: int) -> bool:
             and num_sequences % SMALL[0] == 0)
 
 
+_LOG2E = 1.4426950408889634  # the interpret-mode formulas' constant (on chip: in the PTX)
+# The recurrence's elementwise arithmetic in PTX written here, where Pallas-Triton's lowering
+# gives jnp.exp, jnp.tanh and a division as libdevice's expf and tanhf and a div.full (~10
+# instructions each; three sigmoids and two tanh per unit and step), and every a * b + c as a
+# mul.rn and an add.rn, which ptxas may not contract. Here: sigmoid(x) = 1 / (1 + 2^(-x log2 e))
+# in PTX's approximate ex2 and rcp (a few ulp each), tanh(x) = 2 sigmoid(2x) - 1, and fma.rn.
+# (tanh.approx, one instruction, is good to 2^-11 only.)
+_SIGMOID = ("{ .reg .f32 t; mul.f32 t, $1, 0fBFB8AA3B; ex2.approx.ftz.f32 t, t; "
+            "add.f32 t, t, 0f3F800000; rcp.approx.ftz.f32 $0, t; }")
+_TANH = ("{ .reg .f32 t; mul.f32 t, $1, 0fC038AA3B; ex2.approx.ftz.f32 t, t; "
+         "add.f32 t, t, 0f3F800000; rcp.approx.ftz.f32 t, t; "
+         "fma.rn.f32 $0, t, 0f40000000, 0fBF800000; }")
+_FMA = "fma.rn.f32 $0, $1, $2, $3;"
+
+
+def _asm(code: str, *args: jax.Array) -> jax.Array:
+    from jax.experimental.pallas import triton as pltriton
+    shape = jnp.broadcast_shapes(*(x.shape for x in args))
+    args = [jnp.broadcast_to(x, shape) for x in args]
+    n = len(args)
+    [y] = pltriton.elementwise_inline_asm(
+        code, args=args, constraints=",".join(["=f"] + ["f"] * n), pack=1,
+        result_shape_dtypes=[jax.ShapeDtypeStruct(shape, jnp.float32)])
+    return y
+
+
+def sigmoid(x: jax.Array, on_chip: bool = False) -> jax.Array:
+    """1 / (1 + e^-x), f32, elementwise; 0 and 1 at the ends. In interpret mode (the same formula
+    in exact f32 functions) within 9e-8 of float64, as jax.nn.sigmoid (tests/test_fused.py); on
+    chip a few ulp of ex2 and rcp more."""
+    if on_chip:
+        return _asm(_SIGMOID, x)
+    return 1.0 / (1.0 + jnp.exp2(x * -_LOG2E))
+
+
+def tanh(x: jax.Array, on_chip: bool = False) -> jax.Array:
+    """tanh(x) as 2 sigmoid(2x) - 1, f32, elementwise; -1 and 1 at the ends. In interpret mode
+    within 1.8e-7 of float64 (jnp.tanh: 2.6e-7). The bound is absolute: near 0 the relative
+    error grows (what the LSTM adds up is absolute)."""
+    if on_chip:
+        return _asm(_TANH, x)
+    return 2.0 / (1.0 + jnp.exp2(x * (-2.0 * _LOG2E))) - 1.0
+
+
+def fma(a: jax.Array, b: jax.Array, c: jax.Array, on_chip: bool = False) -> jax.Array:
+    """a * b + c, broadcast, f32: on chip one rounding (fma.rn), in interpret mode two."""
+    return _asm(_FMA, a, b, c) if on_chip else a * b + c
+
+
 def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf32, bf16,
-            table):
+            table, on_chip):
     # W x from the action branch and W (table False), or looked up in the action table (True):
     # the step's pieces, then per gate a row of slopes and one of intercepts.
     if table:
@@ -94,6 +143,9 @@ def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf3
     # bf16: the weights arrive in bf16; the left operand is rounded to match, products
     # accumulate in f32 and everything elementwise stays f32.
     dot = (lambda x, w: mm(x.astype(jnp.bfloat16), w)) if bf16 else mm
+    sg = functools.partial(sigmoid, on_chip=on_chip)
+    th = functools.partial(tanh, on_chip=on_chip)
+    fm = functools.partial(fma, on_chip=on_chip)
     nblk = a_ref.shape[-1]
     c = jnp.broadcast_to(z_ref[0, :units][None, :], (nblk, units))
     h = jnp.broadcast_to(z_ref[0, units:][None, :], (nblk, units))
@@ -108,8 +160,8 @@ def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf3
         if table:  # a * slope[p] + intercept[p], as action_table.apply
             p = p_ref[0, t, :]
             cols = lambda g: slice(g * units, (g + 1) * units)  # noqa: E731 (gate g's columns)
-            wx_of = lambda g: (a[:, None] * sl_ref[p, cols(g)]  # noqa: E731
-                               + ic_ref[p, cols(g)])
+            wx_of = lambda g: fm(a[:, None], sl_ref[p, cols(g)],  # noqa: E731
+                                 ic_ref[p, cols(g)])
         else:
             x = jnp.maximum(a[:, None] * w1_ref[...][None, :] + b1_ref[...][None, :], 0.0)
             x = jnp.maximum(dot(x, w2_ref[...]) + b2_ref[...][None, :], 0.0)   # [blk, D]
@@ -118,12 +170,12 @@ def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf3
         for g in range(4):  # i, f, g, o: one [blk, u] product each (no slicing on chip)
             wx = wx_of(g)
             uh = dot(h, ug_ref[g])
-            pre = (al_ref[g][None, :] * wx + be1_ref[g][None, :]) * uh \
-                + be2_ref[g][None, :] * wx + bias_ref[g][None, :]
-            gates.append(jnp.tanh(pre) if squash else pre)
+            pre = fm(fm(al_ref[g][None, :], wx, be1_ref[g][None, :]), uh,
+                     fm(be2_ref[g][None, :], wx, bias_ref[g][None, :]))
+            gates.append(th(pre) if squash else pre)
         i, f, gg, o = gates
-        c = jax.nn.sigmoid(f + forget_bias) * c + jax.nn.sigmoid(i) * jnp.tanh(gg)
-        h = jax.nn.sigmoid(o) * jnp.tanh(c)
+        c = fm(sg(f + forget_bias), c, sg(i) * th(gg))
+        h = sg(o) * th(c)
         y_ref[0, t, :] = head(h, hw1_ref, hb1_ref, hw2_ref, hb2_ref)
         if value:
             v_ref[0, t, :] = head(h, vw1_ref, vb1_ref, vw2_ref, vb2_ref)
@@ -212,7 +264,7 @@ def rollout_heads(cfg: Config, params: dict, z: jax.Array, actions: jax.Array, *
     tf32 = cfg.model.matmul_precision != "highest"
     kernel = functools.partial(_kernel, horizon=steps, units=u, value=value, squash=squash,
                                forget_bias=forget_bias, tf32=tf32, bf16=bf16,
-                               table=table is not None)
+                               table=table is not None, on_chip=not interpret)
     extra = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton

@@ -22,6 +22,21 @@ def _cfg(name, kernel, k=256):
 
 
 
+def test_kernel_sigmoid_and_tanh_within_rounding_of_float64():
+    """The planner kernel's sigmoid and tanh (as 1 / (1 + 2^y), the form the GPU computes in
+    approximate ex2 and rcp) against float64, over [-30, 30] and small magnitudes, and at the
+    ends."""
+    x = np.concatenate([np.linspace(-30, 30, 600_001), np.geomspace(1e-8, 1, 20_000),
+                        -np.geomspace(1e-8, 1, 20_000)]).astype(np.float32)
+    ref = x.astype(np.float64)
+    s, t = jax.jit(lambda v: (fused.sigmoid(v), fused.tanh(v)))(x)
+    assert np.abs(np.asarray(s) - 1 / (1 + np.exp(-ref))).max() < 1e-7
+    assert np.abs(np.asarray(t) - np.tanh(ref)).max() < 2e-7
+    ends = jnp.array([-np.inf, -200.0, 200.0, np.inf], jnp.float32)
+    assert np.asarray(fused.sigmoid(ends)).tolist() == [0, 0, 1, 1]
+    assert np.asarray(fused.tanh(ends)).tolist() == [-1, -1, 1, 1]
+
+
 @pytest.mark.parametrize("name,squash", [("collision_nobootstrap", "none"), ("maql5", "none"),
                                          ("dql", "tanh"), ("G1", "tanh")])
 def test_kernel_outputs_equal_array_ops(name, squash):

@@ -307,13 +307,14 @@ if [ "$phase" = cand3 ]; then  # the tree and each candidate patch at 3 seeds (g
 fi
 if [ "$phase" = cand_kernel ]; then  # planner-kernel candidates (experiments/candidates/planner_*,
   # or CAND=GLOB) where the plan is half the step: the tree and each patch at 64 seeds
-  # (CAND_SEEDS), then the patches named in CHECK (default: the two arithmetic changes;
-  # planner_fast_math_pairs does planner_fast_math's sums in its order) against the f32 array
-  # ops on 256 frames, with the plan times of both at 16 seeds x 2 cars (the tree's kernel: 100%
-  # same best sequence, rho 1.000000, d2169b5). ~100 s a row cold, ~80 s a check: ~560 s
+  # (CAND_SEEDS), then each patch's kernel (or those named in CHECK) against the f32 array ops
+  # on 256 frames, with the plan times of both at 16 seeds x 2 cars (the tree's kernel: 100%
+  # same best sequence, rho 1.000000, d2169b5; 6217a3d's, ad51fda + planner_fast_math: 100%,
+  # rho min 0.999998). ~100 s a row cold, ~80 s a check: three patches and two checks ~560 s
   bench head 200 "" -- --seeds ${CAND_SEEDS:-64} --repeats 3 --chunk 50
   CAND=${CAND:-planner_*} CAND_SEEDS=${CAND_SEEDS:-64} candidates 200
-  for n in ${CHECK:-planner_fast_math planner_fast_sigmoid}; do
+  for p in ${CHECK:-experiments/candidates/${CAND:-planner_*}.patch}; do
+    n=$(basename "$p" .patch)
     [ -e "experiments/candidates/$n.patch" ] \
       && cand_check "$n" 150 --obs 256 --seeds 16 --candidates pallas
   done

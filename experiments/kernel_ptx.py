@@ -1,7 +1,8 @@
-"""The fused planner kernel as a GPU would run it, read without a GPU: its PTX and ptxas' report.
+"""A fused kernel as a GPU would run it, read without a GPU: its PTX and ptxas' report.
 
     python -m experiments.kernel_ptx --target h100        # needs the CUDA plugin (.[aot])
     python -m experiments.kernel_ptx --block 64 --warps 8 # another launch shape
+    python -m experiments.kernel_ptx --kernel lstm_forward # the training unroll's forward
 
 Compiles ``fused.rollout_heads`` (the paper's K = 4096, H = 16; two observations) for the card
 with XLA's deviceless compile (``gpu_targets``), dumps the kernel's PTX, assembles it with the
@@ -100,9 +101,36 @@ def _ptxas() -> str | None:
     return shutil.which("ptxas")
 
 
-def compile_kernel(card: str, variant: str, dump: str, block: int | None, warps: int | None):
-    """Compile the planner kernel for ``card`` with XLA's dumps in ``dump``; returns the paths
-    of its PTX and of the Triton-to-LLVM dump."""
+KERNELS = ("planner", "lstm_forward", "lstm_backward")
+"""What ``--kernel`` reads: the fused planner (``fused.rollout_heads``) or the training unroll's
+forward or backward recurrence (``fused.lstm_forward`` / ``lstm_backward``) over one update's
+batch of windows (the variant's batch size and horizon)."""
+
+
+def _lstm_call(cfg, kernel: str):
+    """(function, argument shapes) of one update's LSTM kernel: N = batch windows, T = H."""
+    import jax
+    import jax.numpy as jnp
+
+    from gcgjax import fused
+    from gcgjax.graph import FORGET_BIAS
+    u, t, n = cfg.model.lstm_units, cfg.horizon, cfg.train.batch_size
+    f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
+    if kernel == "lstm_forward":
+        fn = lambda c0, h0, wx, uu, al, b1, b2, bi: fused.lstm_forward(  # noqa: E731
+            c0, h0, wx, uu, al, b1, b2, bi, squash=cfg.model.lstm_squash == "tanh",
+            forget_bias=FORGET_BIAS, tf32=True, interpret=False)
+        return fn, (f32(n, u), f32(n, u), f32(t, n, 4 * u), f32(u, 4 * u), f32(4 * u),
+                    f32(4 * u), f32(4 * u), f32(4 * u))
+    fn = lambda dhs, a, km, f, uu: fused.lstm_backward(  # noqa: E731
+        dhs, a, km, f, uu, tf32=True, interpret=False)
+    return fn, (f32(t, n, u), f32(t, n, u), f32(t, n, 4 * u), f32(t, n, u), f32(u, 4 * u))
+
+
+def compile_kernel(card: str, variant: str, dump: str, block: int | None, warps: int | None,
+                   kernel: str = "planner"):
+    """Compile ``kernel`` (``KERNELS``) for ``card`` with XLA's dumps in ``dump``; returns the
+    paths of its PTX and of the Triton-to-LLVM dump."""
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_dump_to={dump}"
                                " --xla_dump_emitter_re=.* --xla_dump_hlo_module_re=.*lambda.*")
     from experiments import gpu_targets
@@ -117,11 +145,15 @@ def compile_kernel(card: str, variant: str, dump: str, block: int | None, warps:
     if warps:
         fused.WARPS = warps
     cfg = variants.get(variant)
-    params = jax.eval_shape(Graph(cfg).init, jax.random.key(0))
-    u, h = cfg.model.lstm_units, cfg.horizon
-    args = (params, jax.ShapeDtypeStruct((2, 2 * u), jnp.float32),
-            jax.ShapeDtypeStruct((2, cfg.planner.num_samples, h, 1), jnp.float32))
-    f = jax.jit(lambda p, z, a: fused.rollout_heads(cfg, p, z, a, interpret=False))
+    if kernel == "planner":
+        params = jax.eval_shape(Graph(cfg).init, jax.random.key(0))
+        u, h = cfg.model.lstm_units, cfg.horizon
+        args = (params, jax.ShapeDtypeStruct((2, 2 * u), jnp.float32),
+                jax.ShapeDtypeStruct((2, cfg.planner.num_samples, h, 1), jnp.float32))
+        f = jax.jit(lambda p, z, a: fused.rollout_heads(cfg, p, z, a, interpret=False))
+    else:
+        fn, args = _lstm_call(cfg, kernel)
+        f = jax.jit(fn)
     with gpu_targets.compiling_for(dev):
         f.lower(*gpu_targets.placed(args, dev)).compile()
     def is_kernel(path):
@@ -139,6 +171,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--target", choices=sorted(gpu_targets.CARDS), default="h100")
     ap.add_argument("--variant", default="collision_nobootstrap")
+    ap.add_argument("--kernel", choices=KERNELS, default="planner",
+                    help="which fused kernel (default: the planner's)")
     ap.add_argument("--block", type=int, help="sequences a program (default fused.BLOCK)")
     ap.add_argument("--warps", type=int, help="warps a program (default fused.WARPS)")
     ap.add_argument("--dump", help="keep XLA's dumps here (default: a temporary folder)")
@@ -162,7 +196,7 @@ def main(argv=None) -> int:
         else:
             try:
                 ptx_path, llvm_path = compile_kernel(a.target, a.variant, dump, a.block,
-                                                     a.warps)
+                                                     a.warps, a.kernel)
             except gpu_targets.NoPlugin as e:
                 print(f"kernel_ptx: {e}", file=sys.stderr)
                 return 2
@@ -176,8 +210,8 @@ def main(argv=None) -> int:
             report = ptxas_report(r.stdout + r.stderr)
         shared = shared_bytes(open(llvm_path).read()) if llvm_path else None
     loops = loop_instructions(ptx)
-    print(f"planner kernel PTX read from {a.ptx}, assembled for {arch}" if a.ptx else
-          f"planner kernel of {a.variant}, compiled for {a.target} ({arch}) without a GPU")
+    print(f"kernel PTX read from {a.ptx}, assembled for {arch}" if a.ptx else
+          f"{a.kernel} kernel of {a.variant}, compiled for {a.target} ({arch}) without a GPU")
     print(f"PTX lines {len(ptx.splitlines())}; instructions in its loops (a thread, an "
           f"iteration): {loops}")
     print("opcodes: " + ", ".join(f"{k} {v}" for k, v in opcode_counts(ptx).items()))

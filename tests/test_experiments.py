@@ -357,3 +357,19 @@ def test_kernel_ptx_counts_a_loops_instructions_from_ptx_text(capsys):
     assert "no such file" in capsys.readouterr().err
     assert kernel_ptx.main(["--variant", "no_such_variant", "--ptx", "no/such.ptx"]) == 2
     assert "unknown variant" in capsys.readouterr().err
+
+
+def test_kernel_ptx_traces_the_lstm_kernels_with_one_updates_shapes():
+    """``--kernel lstm_forward`` / ``lstm_backward`` compile the training unroll's kernels over
+    one update's windows (batch N, T = H, u units): traced here (no GPU) with the shapes the
+    kernels' docstrings give."""
+    import jax
+
+    from experiments import kernel_ptx
+    from gcgjax import variants
+    cfg = variants.get("collision_nobootstrap")
+    t, n, u = cfg.horizon, cfg.train.batch_size, cfg.model.lstm_units
+    fn, args = kernel_ptx._lstm_call(cfg, "lstm_forward")
+    assert [x.shape for x in jax.eval_shape(fn, *args)] == [(t, n, u), (t + 1, n, u)]
+    fn, args = kernel_ptx._lstm_call(cfg, "lstm_backward")
+    assert [x.shape for x in jax.eval_shape(fn, *args)] == [(t, n, u), (t, n, u), (n, u), (n, u)]

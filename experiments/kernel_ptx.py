@@ -4,13 +4,13 @@
     python -m experiments.kernel_ptx --block 64 --warps 8 # another launch shape
     python -m experiments.kernel_ptx --kernel lstm_forward # the training unroll's forward
 
-Compiles ``fused.rollout_heads`` (the paper's K = 4096, H = 16; two observations) for the card
-with XLA's deviceless compile (``gpu_targets``), dumps the kernel's PTX, assembles it with the
-CUDA plugin's ``ptxas -v`` and prints: the instructions in the recurrence loop (a thread, an
-iteration: what one planner step issues), counts of chosen opcodes in the whole kernel (the
-loop is nearly all of it), registers and spills, and the shared memory a program asks for. What
-a candidate change to the kernel does to these is known before a card times it
-(``experiments/candidates/``). A benchmark aid, not a test; the card's jax may lower
+Compiles ``fused.rollout_heads`` (the paper's K = 4096, H = 16; two observations), or with
+``--kernel`` one update's training LSTM kernel, for the card with XLA's deviceless compile
+(``gpu_targets``), dumps the kernel's PTX, assembles it with the CUDA plugin's ``ptxas -v`` and
+prints: the instructions in the recurrence loop (a thread, an iteration: what one step
+issues), counts of chosen opcodes in the whole kernel (the loop is nearly all of it),
+registers and spills, and the shared memory a program asks for. What a candidate change to the
+kernel does to these is known before a card times it (``experiments/candidates/``). A benchmark aid, not a test; the card's jax may lower
 differently from the one installed here.
 """
 from __future__ import annotations

@@ -10,8 +10,8 @@ Compiles ``fused.rollout_heads`` (the paper's K = 4096, H = 16; two observations
 prints: the instructions in the recurrence loop (a thread, an iteration: what one step
 issues), counts of chosen opcodes in the whole kernel (the loop is nearly all of it),
 registers and spills, and the shared memory a program asks for. What a candidate change to the
-kernel does to these is known before a card times it (``experiments/candidates/``). A benchmark aid, not a test; the card's jax may lower
-differently from the one installed here.
+kernel does to these is known before a card times it (``experiments/candidates/``). A
+benchmark aid, not a test; the card's jax may lower differently from the one installed here.
 """
 from __future__ import annotations
 

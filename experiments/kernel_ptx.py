@@ -140,12 +140,13 @@ def compile_kernel(card: str, variant: str, dump: str, block: int | None, warps:
 
     from gcgjax import fused, variants
     from gcgjax.graph import Graph
-    if block:
-        fused.BLOCK = block
+    planner = kernel == "planner"
+    if block:  # the launch shape of the kernel read: the planner's, or the LSTM kernels'
+        setattr(fused, "BLOCK" if planner else "ROWS", block)
     if warps:
-        fused.WARPS = warps
+        setattr(fused, "WARPS" if planner else "LSTM_WARPS", warps)
     cfg = variants.get(variant)
-    if kernel == "planner":
+    if planner:
         params = jax.eval_shape(Graph(cfg).init, jax.random.key(0))
         u, h = cfg.model.lstm_units, cfg.horizon
         args = (params, jax.ShapeDtypeStruct((2, 2 * u), jnp.float32),
@@ -173,8 +174,10 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", default="collision_nobootstrap")
     ap.add_argument("--kernel", choices=KERNELS, default="planner",
                     help="which fused kernel (default: the planner's)")
-    ap.add_argument("--block", type=int, help="sequences a program (default fused.BLOCK)")
-    ap.add_argument("--warps", type=int, help="warps a program (default fused.WARPS)")
+    ap.add_argument("--block", type=int, help="sequences a program (default fused.BLOCK; "
+                    "for the LSTM kernels windows a program, fused.ROWS)")
+    ap.add_argument("--warps", type=int, help="warps a program (default fused.WARPS; for the "
+                    "LSTM kernels fused.LSTM_WARPS)")
     ap.add_argument("--dump", help="keep XLA's dumps here (default: a temporary folder)")
     ap.add_argument("--ptx", help="read this kernel PTX (a dump kept before) instead of compiling")
     a = ap.parse_args(argv)

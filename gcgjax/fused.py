@@ -125,6 +125,11 @@ def fma(a: jax.Array, b: jax.Array, c: jax.Array, on_chip: bool = False) -> jax.
     return _asm(_FMA, a, b, c) if on_chip else a * b + c
 
 
+def _pointwise(on_chip: bool):
+    """(sigmoid, tanh, fma) for a kernel's body: the PTX forms on chip, the formulas otherwise."""
+    return tuple(functools.partial(f, on_chip=on_chip) for f in (sigmoid, tanh, fma))
+
+
 def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf32, bf16,
             table, on_chip):
     # W x from the action branch and W (table False), or looked up in the action table (True):
@@ -143,9 +148,7 @@ def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf3
     # bf16: the weights arrive in bf16; the left operand is rounded to match, products
     # accumulate in f32 and everything elementwise stays f32.
     dot = (lambda x, w: mm(x.astype(jnp.bfloat16), w)) if bf16 else mm
-    sg = functools.partial(sigmoid, on_chip=on_chip)
-    th = functools.partial(tanh, on_chip=on_chip)
-    fm = functools.partial(fma, on_chip=on_chip)
+    sg, th, fm = _pointwise(on_chip)
     nblk = a_ref.shape[-1]
     c = jnp.broadcast_to(z_ref[0, :units][None, :], (nblk, units))
     h = jnp.broadcast_to(z_ref[0, units:][None, :], (nblk, units))

@@ -52,7 +52,8 @@ def compiling_for_gpu():
 # 1.30 ms and 128 in 13.2, against 2.55 and 40.5 at 32 on 4 (the shape before, chosen on an
 # H200); 32 or 64 on 2, 64 on 4 or 8, 128 on 4 or 16, 256 on 8 or 16 were all slower. Two or more
 # pipelining stages ask for 246,144 bytes of shared memory, over the 232,448 a program may have
-# on an H100 (deviceless compile): they do not compile.
+# on an H100 (deviceless compile): they do not compile. With the gates computed where consumed,
+# 64 on 4 warps again made a 64-seed step 7.3% longer (H200, 9a6bc61).
 BLOCK = 128  # sequences per planner program
 WARPS = 8    # warps per planner program
 SMALL = (32, 4)  # (block, warps) where K is not a multiple of BLOCK
@@ -169,16 +170,20 @@ def _kernel(z_ref, a_ref, *refs, horizon, units, value, squash, forget_bias, tf3
             x = jnp.maximum(a[:, None] * w1_ref[...][None, :] + b1_ref[...][None, :], 0.0)
             x = jnp.maximum(dot(x, w2_ref[...]) + b2_ref[...][None, :], 0.0)   # [blk, D]
             wx_of = lambda g: dot(x, wg_ref[g])  # noqa: E731
-        gates = []
-        for g in range(4):  # i, f, g, o: one [blk, u] product each (no slicing on chip)
+
+        def gate(g):  # i, f, g, o = 0..3: one [blk, u] product each (no slicing on chip)
             wx = wx_of(g)
             uh = dot(h, ug_ref[g])
             pre = fm(fm(al_ref[g][None, :], wx, be1_ref[g][None, :]), uh,
                      fm(be2_ref[g][None, :], wx, bias_ref[g][None, :]))
-            gates.append(th(pre) if squash else pre)
-        i, f, gg, o = gates
-        c = fm(sg(f + forget_bias), c, sg(i) * th(gg))
-        h = sg(o) * th(c)
+            return th(pre) if squash else pre
+
+        # Each gate is consumed where it is computed, so at most two [blk, u] gate values are
+        # live at once: ptxas' spills 704 -> 392 bytes a thread at 255 registers, a 64-seed step
+        # 0.9% shorter (H200, 9a6bc61; experiments/results/README.md). Same roundings as before.
+        ig = sg(gate(0)) * th(gate(2))
+        c = fm(sg(gate(1) + forget_bias), c, ig)
+        h = sg(gate(3)) * th(c)
         y_ref[0, t, :] = head(h, hw1_ref, hb1_ref, hw2_ref, hb2_ref)
         if value:
             v_ref[0, t, :] = head(h, vw1_ref, vb1_ref, vw2_ref, vb2_ref)

@@ -311,7 +311,8 @@ if [ "$phase" = cand_kernel ]; then  # planner-kernel candidates (experiments/ca
   # on 256 frames, with the plan times of both at 16 seeds x 2 cars (the tree's kernel: 100%
   # same best sequence, rho 1.000000, d2169b5; 6217a3d's, ad51fda + planner_fast_math: 100%,
   # rho min 0.999998). ~100 s a row cold, ~80 s a check: two patches with their checks ~460 s
-  # (ad51fda's three patches and two checks took 419 s; more than two: CAND or CHECK)
+  # (ad51fda's three patches and two checks took 419 s; more than two: CAND or CHECK).
+  # CAND=none CHECK=none: the tree's row alone (9a6bc61's 128-seed row: CAND_SEEDS=128)
   bench head 200 "" -- --seeds ${CAND_SEEDS:-64} --repeats 3 --chunk 50
   CAND=${CAND:-planner_*} CAND_SEEDS=${CAND_SEEDS:-64} candidates 200
   for p in ${CHECK:-experiments/candidates/${CAND:-planner_*}.patch}; do
